@@ -1,0 +1,1 @@
+//! Client library (see crate docs once written).

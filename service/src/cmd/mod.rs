@@ -1,0 +1,12 @@
+//! One module per `pmtemp` subcommand, each with its clap `Args` and a `run` function.
+
+pub mod calibrate;
+pub mod convert;
+pub mod demo;
+pub mod diagnose;
+pub mod estimate;
+pub mod loadtest;
+pub mod produce;
+pub mod serve;
+pub mod simulate;
+pub mod watch;

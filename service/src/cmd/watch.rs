@@ -1,0 +1,8 @@
+//! `pmtemp watch`.
+
+#[derive(Debug, clap::Args)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("`pmtemp watch` is not implemented yet (issue 5)")
+}

@@ -1,0 +1,6 @@
+//! The pmtemp programs: estimator daemon, producer and the command-line tool.
+//!
+//! Each subcommand of `pmtemp` lives in its own module under [`cmd`]; the library form
+//! exists so that integration tests and fuzz targets reach the same code the binary runs.
+
+pub mod cmd;

@@ -1,0 +1,357 @@
+//! Message layouts shared by every pmtemp process.
+//!
+//! These types cross process boundaries through iceoryx2 shared memory without being
+//! copied or serialised, so they are `#[repr(C)]`, contain no pointers, and carry a
+//! layout version in their iceoryx2 type name. A process built with a different layout
+//! sees a different type name and iceoryx2 refuses to connect it (instead of letting it
+//! read garbage). Change a field, and you must bump [`LAYOUT_VERSION`].
+//!
+//! Units are in the field names: `_a` ampere, `_v` volt, `_rad_s` radian per second
+//! (electrical), `_rad` radian (electrical), `_c` degree Celsius, `_ns` nanoseconds on
+//! `CLOCK_MONOTONIC`. dq quantities are power-invariant, as in the paper.
+//!
+//! This crate holds layouts only: no maths, no I/O.
+
+#![deny(unsafe_code)]
+
+use iceoryx2::prelude::ZeroCopySend;
+use serde::{Deserialize, Serialize};
+
+/// Bumped whenever any layout in this crate changes; part of every iceoryx2 type name.
+pub const LAYOUT_VERSION: u32 = 1;
+
+/// Number of spare auxiliary channels in [`InverterSample`]. The daemon maps them to
+/// named recording channels through its configuration.
+pub const AUX_CHANNELS: usize = 4;
+
+/// Largest number of voltage-error tables (calibration temperatures) an estimate reports.
+pub const MAX_TABLES: usize = 4;
+
+/// Validity bits of the optional channels of [`InverterSample::valid_mask`].
+pub mod channel {
+    /// `t_magnet_c` holds a thermocouple reading (bench only; never used to estimate).
+    pub const MAGNET: u32 = 1 << 0;
+    /// `t_winding_c` is valid.
+    pub const WINDING: u32 = 1 << 1;
+    /// `t_coolant_c` is valid.
+    pub const COOLANT: u32 = 1 << 2;
+    /// `id_ref_a` and `iq_ref_a` are valid (otherwise use the measured currents).
+    pub const CURRENT_REF: u32 = 1 << 3;
+    /// `theta_e_rad` is valid.
+    pub const THETA: u32 = 1 << 4;
+    /// `vdc_v` is valid.
+    pub const VDC: u32 = 1 << 5;
+    /// First auxiliary channel; channel `k` is `AUX0 << k`.
+    pub const AUX0: u32 = 1 << 8;
+
+    /// Validity bit of auxiliary channel `k` (`k < AUX_CHANNELS`).
+    pub const fn aux(k: usize) -> u32 {
+        AUX0 << k
+    }
+}
+
+/// One inverter state sample, published by the producer at the control rate.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("pmtemp::InverterSample.v1")]
+pub struct InverterSample {
+    pub drive_id: u32,
+    /// Bit set of [`channel`] flags saying which optional channels hold data.
+    pub valid_mask: u32,
+    /// Increments by one per sample of a drive; a gap means lost samples.
+    pub sequence: u64,
+    /// When the sample was taken, `CLOCK_MONOTONIC`.
+    pub timestamp_ns: u64,
+    pub id_a: f64,
+    pub iq_a: f64,
+    pub id_ref_a: f64,
+    pub iq_ref_a: f64,
+    pub vd_ref_v: f64,
+    pub vq_ref_v: f64,
+    pub omega_e_rad_s: f64,
+    pub theta_e_rad: f64,
+    pub vdc_v: f64,
+    pub t_magnet_c: f64,
+    pub t_winding_c: f64,
+    pub t_coolant_c: f64,
+    pub aux: [f64; AUX_CHANNELS],
+}
+
+impl InverterSample {
+    /// True when every bit of `channels` is set in `valid_mask`.
+    pub fn has(&self, channels: u32) -> bool {
+        self.valid_mask & channels == channels
+    }
+}
+
+/// Why an estimate is or is not valid. Several bits may be set at once.
+pub mod flags {
+    /// The estimate may be used as a magnet temperature.
+    pub const VALID: u32 = 1 << 0;
+    /// |ωe| below the configured minimum: eq. (3) divides by ωe and is ill-conditioned.
+    pub const LOW_SPEED: u32 = 1 << 1;
+    /// Currents or speed changing faster than the steady-state assumption allows.
+    pub const TRANSIENT: u32 = 1 << 2;
+    /// The operating point lies outside the calibrated (speed, id, iq) range.
+    pub const OUT_OF_RANGE: u32 = 1 << 3;
+    /// The sample held NaN, infinities or physically implausible values.
+    pub const BAD_INPUT: u32 = 1 << 4;
+    /// No fresh sample within the staleness timeout; the value is the last one held.
+    pub const STALE_INPUT: u32 = 1 << 5;
+    /// The output filter has not yet seen enough valid samples to settle.
+    pub const SETTLING: u32 = 1 << 6;
+    /// The sample's timestamp went backwards or its sequence repeated.
+    pub const OUT_OF_ORDER: u32 = 1 << 7;
+}
+
+/// How the estimator combined its voltage-error tables.
+#[repr(u8)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum SelectionMode {
+    /// Paper, Fig. 6: the table whose estimate lies closest to its own calibration
+    /// temperature wins.
+    #[default]
+    Nearest = 0,
+    /// Weighted by distance to each calibration temperature; continuous, so the output
+    /// cannot jump when the nearest table changes.
+    Blend = 1,
+}
+
+/// One magnet temperature estimate, published by the estimator daemon.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("pmtemp::TemperatureEstimate.v1")]
+pub struct TemperatureEstimate {
+    pub drive_id: u32,
+    /// Bit set of [`flags`].
+    pub flags: u32,
+    /// Increments by one per published estimate of a drive.
+    pub sequence: u64,
+    pub sample_sequence: u64,
+    pub sample_timestamp_ns: u64,
+    pub publish_timestamp_ns: u64,
+    /// Low-pass filtered estimate: what protection should use.
+    pub t_magnet_filtered_c: f64,
+    /// Eq. (3) on this sample alone, after table selection.
+    pub t_magnet_raw_c: f64,
+    /// Eq. (3) with each table; only the first `table_count` entries are meaningful.
+    pub t_magnet_per_table_c: [f64; MAX_TABLES],
+    /// One-sigma uncertainty of the filtered estimate, from the sensitivity of eq. (3)
+    /// at this operating point (paper, Table 1).
+    pub uncertainty_c: f64,
+    pub table_count: u8,
+    /// Index of the table that decided the output (nearest, or heaviest in blend mode).
+    pub table_in_use: u8,
+    /// A [`SelectionMode`] as `u8`.
+    pub selection_mode: u8,
+    /// Index of the parameter set (operating condition and current region) used.
+    pub parameter_set: u8,
+    pub _reserved: [u8; 4],
+}
+
+impl TemperatureEstimate {
+    pub fn is_valid(&self) -> bool {
+        self.flags & flags::VALID != 0
+    }
+}
+
+/// State of a drive as seen by the daemon.
+#[repr(u8)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum DriveState {
+    /// No sample received yet.
+    #[default]
+    Waiting = 0,
+    /// Samples arriving within the staleness timeout.
+    Running = 1,
+    /// No sample within the staleness timeout.
+    Stale = 2,
+}
+
+/// Length of [`DriveStatus::last_error`], in bytes (UTF-8, NUL padded).
+pub const STATUS_TEXT_LEN: usize = 96;
+
+/// Low-rate health report of one drive, published by the daemon.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("pmtemp::DriveStatus.v1")]
+pub struct DriveStatus {
+    pub drive_id: u32,
+    /// A [`DriveState`] as `u8`.
+    pub state: u8,
+    pub table_in_use: u8,
+    pub _reserved: [u8; 2],
+    pub publish_timestamp_ns: u64,
+    pub uptime_ns: u64,
+    pub samples_in: u64,
+    /// Samples missing according to sequence numbers.
+    pub samples_lost: u64,
+    pub samples_invalid: u64,
+    /// Samples older than the staleness timeout on arrival.
+    pub samples_late: u64,
+    pub estimates_out: u64,
+    /// Time since the last sample; `u64::MAX` before the first one.
+    pub last_sample_age_ns: u64,
+    #[serde(with = "text_bytes")]
+    pub last_error: [u8; STATUS_TEXT_LEN],
+}
+
+impl Default for DriveStatus {
+    fn default() -> Self {
+        Self {
+            drive_id: 0,
+            state: DriveState::Waiting as u8,
+            table_in_use: 0,
+            _reserved: [0; 2],
+            publish_timestamp_ns: 0,
+            uptime_ns: 0,
+            samples_in: 0,
+            samples_lost: 0,
+            samples_invalid: 0,
+            samples_late: 0,
+            estimates_out: 0,
+            last_sample_age_ns: u64::MAX,
+            last_error: [0; STATUS_TEXT_LEN],
+        }
+    }
+}
+
+impl DriveStatus {
+    /// Stores `text`, cut at a character boundary to fit.
+    pub fn set_last_error(&mut self, text: &str) {
+        self.last_error = [0; STATUS_TEXT_LEN];
+        let mut end = text.len().min(STATUS_TEXT_LEN);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.last_error[..end].copy_from_slice(&text.as_bytes()[..end]);
+    }
+
+    pub fn last_error(&self) -> &str {
+        let end = self
+            .last_error
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(STATUS_TEXT_LEN);
+        std::str::from_utf8(&self.last_error[..end]).unwrap_or("<invalid utf-8>")
+    }
+
+    pub fn drive_state(&self) -> DriveState {
+        match self.state {
+            1 => DriveState::Running,
+            2 => DriveState::Stale,
+            _ => DriveState::Waiting,
+        }
+    }
+}
+
+mod text_bytes {
+    use super::STATUS_TEXT_LEN;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(
+        bytes: &[u8; STATUS_TEXT_LEN],
+        s: S,
+    ) -> Result<S::Ok, S::Error> {
+        s.serialize_bytes(bytes)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[u8; STATUS_TEXT_LEN], D::Error> {
+        let v: Vec<u8> = Deserialize::deserialize(d)?;
+        let mut out = [0; STATUS_TEXT_LEN];
+        let n = v.len().min(STATUS_TEXT_LEN);
+        out[..n].copy_from_slice(&v[..n]);
+        Ok(out)
+    }
+}
+
+// The layouts are part of the wire contract: a change here must come with a new
+// LAYOUT_VERSION and new type names.
+const _: () = {
+    use core::mem::{align_of, size_of};
+    assert!(size_of::<InverterSample>() == 152);
+    assert!(align_of::<InverterSample>() == 8);
+    assert!(size_of::<TemperatureEstimate>() == 104);
+    assert!(align_of::<TemperatureEstimate>() == 8);
+    assert!(size_of::<DriveStatus>() == 168);
+    assert!(align_of::<DriveStatus>() == 8);
+    assert!(
+        AUX_CHANNELS <= 8,
+        "validity bits 8..16 hold the auxiliary channels"
+    );
+};
+
+/// iceoryx2 service names of one drive.
+///
+/// `namespace` separates installations (and parallel test runs) on one machine; the
+/// default is `pmtemp`. Names look like `pmtemp/drive-0/samples`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServiceNames {
+    pub samples: String,
+    pub estimates: String,
+    pub status: String,
+    /// Event service the daemon notifies on each estimate, for event-driven clients.
+    pub estimate_events: String,
+    /// Event service the producer notifies on each sample, for event-driven daemons.
+    pub sample_events: String,
+}
+
+/// Namespace used when none is configured.
+pub const DEFAULT_NAMESPACE: &str = "pmtemp";
+
+impl ServiceNames {
+    pub fn new(namespace: &str, drive_id: u32) -> Self {
+        let base = format!("{namespace}/drive-{drive_id}");
+        Self {
+            samples: format!("{base}/samples"),
+            estimates: format!("{base}/estimates"),
+            status: format!("{base}/status"),
+            estimate_events: format!("{base}/estimates/events"),
+            sample_events: format!("{base}/samples/events"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn type_names_carry_the_layout_version() {
+        let version = format!(".v{LAYOUT_VERSION}");
+        // SAFETY: `type_name` is unsafe only because implementing it wrongly could let
+        // two layouts share a name; calling it has no preconditions.
+        #[allow(unsafe_code)]
+        let names = unsafe {
+            [
+                <InverterSample as ZeroCopySend>::type_name(),
+                <TemperatureEstimate as ZeroCopySend>::type_name(),
+                <DriveStatus as ZeroCopySend>::type_name(),
+            ]
+        };
+        for name in names {
+            assert!(name.ends_with(&version), "{name} lacks {version}");
+        }
+    }
+
+    #[test]
+    fn service_names_are_per_drive_and_namespace() {
+        let a = ServiceNames::new("pmtemp", 0);
+        let b = ServiceNames::new("pmtemp", 1);
+        let c = ServiceNames::new("test-123", 0);
+        assert_eq!(a.samples, "pmtemp/drive-0/samples");
+        assert_ne!(a.samples, b.samples);
+        assert_ne!(a.estimates, c.estimates);
+    }
+
+    #[test]
+    fn last_error_is_cut_at_char_boundary() {
+        let mut s = DriveStatus::default();
+        let long = "é".repeat(100);
+        s.set_last_error(&long);
+        assert!(s.last_error().len() <= STATUS_TEXT_LEN);
+        assert!(s.last_error().chars().all(|c| c == 'é'));
+        s.set_last_error("table reload failed");
+        assert_eq!(s.last_error(), "table reload failed");
+    }
+}
