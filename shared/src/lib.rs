@@ -312,6 +312,31 @@ impl ServiceNames {
     }
 }
 
+/// iceoryx2 service settings. Every process that opens a pmtemp service must use these,
+/// because iceoryx2 refuses to open a service whose settings do not match its creator's.
+/// Daemon, producer, client and tools all read them from here.
+pub mod qos {
+    /// Samples: one producer per drive, the daemon and a few observers.
+    pub const SAMPLE_MAX_PUBLISHERS: usize = 2;
+    pub const SAMPLE_MAX_SUBSCRIBERS: usize = 8;
+    /// Samples the daemon may fall behind by before the producer's oldest one is
+    /// overwritten (counted as lost): 50 ms at 20 kHz.
+    pub const SAMPLE_BUFFER: usize = 1024;
+    /// Estimates and status: one daemon, many protection clients and watchers.
+    pub const ESTIMATE_MAX_PUBLISHERS: usize = 2;
+    pub const ESTIMATE_MAX_SUBSCRIBERS: usize = 16;
+    pub const ESTIMATE_BUFFER: usize = 256;
+    /// A subscriber that connects gets the newest estimate at once.
+    pub const ESTIMATE_HISTORY: usize = 1;
+    pub const STATUS_BUFFER: usize = 4;
+    pub const STATUS_HISTORY: usize = 1;
+    /// Event services (sample_events, estimate_events).
+    pub const EVENT_MAX_NOTIFIERS: usize = 4;
+    pub const EVENT_MAX_LISTENERS: usize = 16;
+    pub const EVENT_MAX_NODES: usize = 32;
+    pub const MAX_NODES: usize = 32;
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
