@@ -4,3 +4,11 @@
 //! exists so that integration tests and fuzz targets reach the same code the binary runs.
 
 pub mod cmd;
+pub mod daemon;
+pub mod ipc;
+pub mod loadtest;
+pub mod producer;
+pub mod recording;
+pub mod report;
+pub mod rt;
+pub mod transport;

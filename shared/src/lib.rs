@@ -102,6 +102,51 @@ pub mod flags {
     pub const SETTLING: u32 = 1 << 6;
     /// The sample's timestamp went backwards or its sequence repeated.
     pub const OUT_OF_ORDER: u32 = 1 << 7;
+
+    /// Every flag bit with its name, in bit order.
+    pub const FLAG_NAMES: [(u32, &str); 8] = [
+        (VALID, "VALID"),
+        (LOW_SPEED, "LOW_SPEED"),
+        (TRANSIENT, "TRANSIENT"),
+        (OUT_OF_RANGE, "OUT_OF_RANGE"),
+        (BAD_INPUT, "BAD_INPUT"),
+        (STALE_INPUT, "STALE_INPUT"),
+        (SETTLING, "SETTLING"),
+        (OUT_OF_ORDER, "OUT_OF_ORDER"),
+    ];
+
+    /// Displays a flag set as `NAME|NAME`, `none` when empty, and unknown bits as hex
+    /// (`VALID|0x100`), without allocating, so protection code can log it on its hot path.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub struct FlagNames(pub u32);
+
+    impl core::fmt::Display for FlagNames {
+        fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+            if self.0 == 0 {
+                return f.write_str("none");
+            }
+            let mut known = 0u32;
+            let mut first = true;
+            for (bit, name) in FLAG_NAMES {
+                known |= bit;
+                if self.0 & bit != 0 {
+                    if !first {
+                        f.write_str("|")?;
+                    }
+                    f.write_str(name)?;
+                    first = false;
+                }
+            }
+            let unknown = self.0 & !known;
+            if unknown != 0 {
+                if !first {
+                    f.write_str("|")?;
+                }
+                write!(f, "{unknown:#x}")?;
+            }
+            Ok(())
+        }
+    }
 }
 
 /// How the estimator combined its voltage-error tables.
@@ -320,12 +365,18 @@ pub mod qos {
     pub const SAMPLE_MAX_PUBLISHERS: usize = 2;
     pub const SAMPLE_MAX_SUBSCRIBERS: usize = 8;
     /// Samples the daemon may fall behind by before the producer's oldest one is
-    /// overwritten (counted as lost): 50 ms at 20 kHz.
-    pub const SAMPLE_BUFFER: usize = 1024;
+    /// overwritten (counted as lost): 410 ms at 20 kHz, because a shared 2-core virtual
+    /// machine stalls even SCHED_FIFO processes for 50-170 ms. Costs about 10 MB of
+    /// shared memory per drive (the publisher preallocates every subscriber's buffer).
+    pub const SAMPLE_BUFFER: usize = 8192;
     /// Estimates and status: one daemon, many protection clients and watchers.
     pub const ESTIMATE_MAX_PUBLISHERS: usize = 2;
     pub const ESTIMATE_MAX_SUBSCRIBERS: usize = 16;
-    pub const ESTIMATE_BUFFER: usize = 256;
+    /// Estimates a subscriber that wants every one of them (a recorder, `pmtemp
+    /// loadtest`) may fall behind by: 205 ms at 20 kHz, for the same stalls as
+    /// [`SAMPLE_BUFFER`]. Protection clients ask for a buffer of a few (they want the
+    /// newest), so this only sizes the publisher's preallocated pool (about 10 MB).
+    pub const ESTIMATE_BUFFER: usize = 4096;
     /// A subscriber that connects gets the newest estimate at once.
     pub const ESTIMATE_HISTORY: usize = 1;
     pub const STATUS_BUFFER: usize = 4;

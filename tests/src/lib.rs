@@ -1,1 +1,436 @@
 //! Helpers for the cross-process integration tests in `tests/tests/`.
+//!
+//! The tests run the real `pmtemp` binary (daemon, producer) as separate processes and
+//! watch them through iceoryx2 from the test process, each test in its own namespace so
+//! that tests running in parallel never see each other's services. Every child is killed
+//! when its [`Proc`] is dropped, so a failing assertion leaves no process behind; its
+//! stdout and stderr go to files in the test's temporary directory and are printed when
+//! a helper fails.
+//!
+//! The binary is the one of the test's own profile (`target/<profile>/pmtemp`, the parent
+//! of the test executable's `deps/`); it is (re)built once per test executable with
+//! `cargo build -p pmtemp-service --bin pmtemp`, so the tests never run a stale daemon.
+//! `PMTEMP_BIN` overrides the path (and skips the build).
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use pmtemp_service::ipc;
+use pmtemp_shared::{DriveState, DriveStatus, InverterSample, ServiceNames, TemperatureEstimate};
+
+/// Largest |estimate − thermocouple| accepted for a VALID, settled estimate, °C.
+///
+/// Offline, the built-in calibrated tables stay within 3 °C on steady samples (issue 4);
+/// live, every valid estimate counts, including the first ones after a current step,
+/// and the magnet heats about 2 K/s in `demo-heatup`, so the filter lags. The demo
+/// measured 4.9 °C max on a loaded machine; the margin covers scheduling noise.
+pub const ACCURACY_TOLERANCE_C: f64 = 8.0;
+
+/// The `pmtemp` binary, built on first use.
+pub fn pmtemp_bin() -> &'static Path {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| {
+        if let Some(p) = std::env::var_os("PMTEMP_BIN") {
+            return PathBuf::from(p);
+        }
+        let exe = std::env::current_exe().expect("test executable path");
+        // target/<profile>/deps/<test>-<hash>
+        let profile_dir = exe
+            .parent()
+            .and_then(Path::parent)
+            .expect("test executable lives in target/<profile>/deps")
+            .to_path_buf();
+        // target/debug is the dev profile; any other directory is named after its profile.
+        let profile = profile_dir
+            .file_name()
+            .and_then(|n| n.to_str())
+            .map(|n| if n == "debug" { "dev" } else { n })
+            .unwrap_or("dev")
+            .to_string();
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("../Cargo.toml");
+        let mut cmd = Command::new(cargo);
+        cmd.args([
+            "build",
+            "-q",
+            "-p",
+            "pmtemp-service",
+            "--bin",
+            "pmtemp",
+            "--manifest-path",
+        ])
+        .arg(&manifest);
+        cmd.args(["--profile", &profile]);
+        let status = cmd.status().expect("run cargo build for the pmtemp binary");
+        assert!(status.success(), "cargo build -p pmtemp-service failed");
+        let bin = profile_dir.join("pmtemp");
+        assert!(bin.exists(), "{} missing after cargo build", bin.display());
+        bin
+    })
+}
+
+/// A namespace no other test (or earlier run) uses.
+pub fn unique_namespace(tag: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
+    format!("t-{tag}-{}-{nanos}", std::process::id())
+}
+
+/// A child process that is killed when dropped.
+pub struct Proc {
+    pub name: String,
+    child: Option<Child>,
+    status: Option<ExitStatus>,
+    stdout_path: PathBuf,
+    stderr_path: PathBuf,
+}
+
+impl Proc {
+    /// Starts `pmtemp <args>`, with output to `<dir>/<name>.{out,err}`.
+    pub fn pmtemp(name: &str, dir: &Path, args: &[String]) -> Proc {
+        let stdout_path = dir.join(format!("{name}.out"));
+        let stderr_path = dir.join(format!("{name}.err"));
+        let child = Command::new(pmtemp_bin())
+            .args(args)
+            .env_remove("RUST_LOG")
+            .stdin(Stdio::null())
+            .stdout(File::create(&stdout_path).expect("create stdout file"))
+            .stderr(File::create(&stderr_path).expect("create stderr file"))
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+        Proc {
+            name: name.to_string(),
+            child: Some(child),
+            status: None,
+            stdout_path,
+            stderr_path,
+        }
+    }
+
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
+    pub fn stdout(&self) -> String {
+        std::fs::read_to_string(&self.stdout_path).unwrap_or_default()
+    }
+
+    pub fn stderr(&self) -> String {
+        std::fs::read_to_string(&self.stderr_path).unwrap_or_default()
+    }
+
+    /// Both outputs, for failure messages.
+    pub fn output(&self) -> String {
+        format!(
+            "--- {} stdout ---\n{}\n--- {} stderr ---\n{}",
+            self.name,
+            self.stdout(),
+            self.name,
+            self.stderr()
+        )
+    }
+
+    /// The exit status if the process has ended.
+    pub fn try_status(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none()
+            && let Some(c) = &mut self.child
+            && let Ok(Some(s)) = c.try_wait()
+        {
+            self.status = Some(s);
+        }
+        self.status
+    }
+
+    /// Waits up to `timeout` for the process to end.
+    pub fn wait_timeout(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let until = Instant::now() + timeout;
+        loop {
+            if let Some(s) = self.try_status() {
+                return Some(s);
+            }
+            if Instant::now() > until {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Waits for the process to end by itself; panics with its output after `timeout`.
+    pub fn wait_exit(&mut self, timeout: Duration) -> ExitStatus {
+        self.wait_timeout(timeout).unwrap_or_else(|| {
+            panic!(
+                "{} did not exit within {timeout:?}\n{}",
+                self.name,
+                self.output()
+            )
+        })
+    }
+
+    pub fn signal(&self, signal: i32) {
+        if self.status.is_none()
+            && let Some(pid) = self.pid()
+        {
+            // SAFETY: kill() on our own child's pid has no memory effects.
+            unsafe {
+                libc::kill(pid as libc::pid_t, signal);
+            }
+        }
+    }
+
+    /// `kill -9`.
+    pub fn kill9(&mut self) {
+        self.signal(SIGKILL);
+        self.wait_timeout(Duration::from_secs(10));
+    }
+
+    /// SIGTERM, then waits; panics (after SIGKILL) if it does not end within `timeout`.
+    pub fn terminate(&mut self, timeout: Duration) -> ExitStatus {
+        self.signal(SIGTERM);
+        match self.wait_timeout(timeout) {
+            Some(s) => s,
+            None => {
+                let out = self.output();
+                self.kill9();
+                panic!("{} ignored SIGTERM for {timeout:?}\n{out}", self.name);
+            }
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if self.try_status().is_none() {
+            self.signal(SIGKILL);
+            if let Some(c) = &mut self.child {
+                let _ = c.wait();
+            }
+        }
+    }
+}
+
+pub const SIGKILL: i32 = libc::SIGKILL;
+pub const SIGTERM: i32 = libc::SIGTERM;
+pub const SIGHUP: i32 = libc::SIGHUP;
+
+/// Writes a daemon configuration for drive `drive` with the built-in tables; `extra`
+/// is appended to the top-level keys (before `[[drives]]`).
+pub fn write_config(dir: &Path, namespace: &str, drive: u32, extra: &str) -> PathBuf {
+    let text = format!(
+        "namespace = \"{namespace}\"\nlog_level = \"info\"\n{extra}\n\n[[drives]]\nid = \
+         {drive}\ntables = \"builtin\"\n"
+    );
+    let path = dir.join("pmtemp.toml");
+    std::fs::write(&path, text).expect("write config");
+    path
+}
+
+/// Arguments of `pmtemp produce` for a live simulation.
+pub fn producer_args(namespace: &str, drive: u32, scenario: &str, extra: &[&str]) -> Vec<String> {
+    let mut a: Vec<String> = [
+        "produce",
+        "--namespace",
+        namespace,
+        "--drive",
+        &drive.to_string(),
+        "--scenario",
+        scenario,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    a.extend(extra.iter().map(|s| s.to_string()));
+    a
+}
+
+/// The JSON summary line a producer prints at the end.
+pub fn producer_summary(p: &Proc) -> serde_json::Value {
+    let out = p.stdout();
+    let line = out
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .unwrap_or_else(|| panic!("no JSON summary from {}\n{}", p.name, p.output()));
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("bad summary `{line}`: {e}"))
+}
+
+/// Subscribes (from the test process) to one drive's services.
+pub struct Observer {
+    pub names: ServiceNames,
+    samples: Option<ipc::SampleSubscriber>,
+    estimates: ipc::EstimateSubscriber,
+    status: ipc::StatusSubscriber,
+    pub last_status: Option<DriveStatus>,
+    // Ports before services before the node (drop order).
+    _services: Vec<Box<dyn std::any::Any>>,
+    _node: iceoryx2::node::Node<ipc::Svc>,
+}
+
+impl Observer {
+    /// With `samples`, also subscribes to the samples (counts as one more subscriber for
+    /// `--wait-for-subscribers`).
+    pub fn new(namespace: &str, drive: u32, samples: bool) -> Observer {
+        let names = ServiceNames::new(namespace, drive);
+        let node = ipc::create_node("pmtemp-test-observer").expect("observer node");
+        let est = ipc::estimate_service(&node, &names.estimates).expect("estimate service");
+        let st = ipc::status_service(&node, &names.status).expect("status service");
+        let estimates = ipc::estimate_subscriber(&est).expect("estimate subscriber");
+        let status = ipc::status_subscriber(&st).expect("status subscriber");
+        let mut services: Vec<Box<dyn std::any::Any>> = vec![Box::new(est), Box::new(st)];
+        let samples = if samples {
+            let s = ipc::sample_service(&node, &names.samples).expect("sample service");
+            let sub = ipc::sample_subscriber(&s).expect("sample subscriber");
+            services.push(Box::new(s));
+            Some(sub)
+        } else {
+            None
+        };
+        Observer {
+            names,
+            samples,
+            estimates,
+            status,
+            last_status: None,
+            _services: services,
+            _node: node,
+        }
+    }
+
+    pub fn drain_samples(&self, out: &mut Vec<InverterSample>) {
+        if let Some(s) = &self.samples {
+            while let Ok(Some(x)) = s.receive() {
+                out.push(*x.payload());
+            }
+        }
+    }
+
+    pub fn drain_estimates(&self, out: &mut Vec<TemperatureEstimate>) {
+        while let Ok(Some(x)) = self.estimates.receive() {
+            out.push(*x.payload());
+        }
+    }
+
+    /// The newest status, if one arrived since the last call (kept in `last_status`).
+    pub fn poll_status(&mut self) -> Option<DriveStatus> {
+        let mut newest = None;
+        while let Ok(Some(x)) = self.status.receive() {
+            newest = Some(*x.payload());
+        }
+        if newest.is_some() {
+            self.last_status = newest;
+        }
+        newest
+    }
+
+    /// Waits until a status satisfies `pred`; returns it, or `None` after `timeout`.
+    pub fn wait_status(
+        &mut self,
+        timeout: Duration,
+        mut pred: impl FnMut(&DriveStatus) -> bool,
+    ) -> Option<DriveStatus> {
+        let until = Instant::now() + timeout;
+        while Instant::now() < until {
+            if let Some(s) = self.poll_status()
+                && pred(&s)
+            {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        None
+    }
+
+    /// Waits until the daemon serving this drive has published a status.
+    pub fn wait_daemon(&mut self, daemon: &mut Proc, timeout: Duration) -> DriveStatus {
+        let until = Instant::now() + timeout;
+        while Instant::now() < until {
+            if let Some(s) = self.poll_status() {
+                return s;
+            }
+            if let Some(st) = daemon.try_status() {
+                panic!("daemon exited early ({st})\n{}", daemon.output());
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        panic!(
+            "no status from the daemon within {timeout:?}\n{}",
+            daemon.output()
+        );
+    }
+}
+
+/// SCHED_FIFO for the calling thread while the guard lives (best effort: silently
+/// nothing without the privilege), so that a test that drains a 20 kHz stream keeps up
+/// on a loaded machine.
+pub struct RealtimeGuard(bool);
+
+pub fn realtime_thread(priority: u8) -> RealtimeGuard {
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
+    // SAFETY: plain system call on the calling thread with a valid sched_param.
+    RealtimeGuard(unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0)
+}
+
+impl Drop for RealtimeGuard {
+    fn drop(&mut self) {
+        if self.0 {
+            let param = libc::sched_param { sched_priority: 0 };
+            // SAFETY: as above; back to normal scheduling.
+            unsafe {
+                libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
+            }
+        }
+    }
+}
+
+/// Collects samples (for the thermocouple, by sequence) and estimates from an observer
+/// until `until` returns true or `timeout` passes. Samples are kept only where
+/// `keep_sample(sequence)` holds, to bound memory at 20 kHz. Runs at real-time priority
+/// where permitted.
+pub fn collect(
+    obs: &mut Observer,
+    timeout: Duration,
+    keep_sample: impl Fn(u64) -> bool,
+    until: impl FnMut(&[TemperatureEstimate], &Observer) -> bool,
+) -> (BTreeMap<u64, InverterSample>, Vec<TemperatureEstimate>) {
+    let _rt = realtime_thread(30);
+    collect_here(obs, timeout, keep_sample, until)
+}
+
+fn collect_here(
+    obs: &mut Observer,
+    timeout: Duration,
+    keep_sample: impl Fn(u64) -> bool,
+    mut until: impl FnMut(&[TemperatureEstimate], &Observer) -> bool,
+) -> (BTreeMap<u64, InverterSample>, Vec<TemperatureEstimate>) {
+    let mut truth = BTreeMap::new();
+    let mut estimates = Vec::new();
+    let mut buf = Vec::with_capacity(4096);
+    let end = Instant::now() + timeout;
+    while Instant::now() < end {
+        buf.clear();
+        obs.drain_samples(&mut buf);
+        for s in &buf {
+            if keep_sample(s.sequence) {
+                truth.insert(s.sequence, *s);
+            }
+        }
+        obs.drain_estimates(&mut estimates);
+        obs.poll_status();
+        if until(&estimates, obs) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    (truth, estimates)
+}
+
+/// Is the state in this status `state`?
+pub fn is_state(s: &DriveStatus, state: DriveState) -> bool {
+    s.drive_state() == state
+}

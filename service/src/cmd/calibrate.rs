@@ -1,8 +1,256 @@
-//! `pmtemp calibrate`.
+//! `pmtemp calibrate`: bench recordings with a magnet thermocouple to a table file
+//! (paper, sections 4 and 5; the maths is `pmtemp_tables::calibration`).
+//!
+//! Recordings are streamed through steady-segment detection chunk by chunk, so an hour
+//! of 10 kHz capture is never resident in memory; only the segment averages are kept.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use pmtemp_tables::calibration::options::MotorFile;
+use pmtemp_tables::calibration::segments::SegmentDetector;
+use pmtemp_tables::calibration::{self, Calibration, Progress, RecordingSegments};
+use pmtemp_tables::recording::names;
+
+use crate::recording::{ColumnMap, ReadOptions, RecordingReader};
+use crate::report;
 
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+#[command(arg_required_else_help = true)]
+pub struct Args {
+    /// Motor file (TOML): pole pairs, T0, design parameters with bounds, calibration
+    /// options. `service/assets/default-motor.toml` documents every key.
+    #[arg(long)]
+    pub motor: PathBuf,
+    /// Bench recordings (.csv or .pmrec) with the magnet thermocouple `t_magnet_c`.
+    #[arg(long, num_args = 1.., required = true)]
+    pub data: Vec<PathBuf>,
+    /// Table file to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Directory for the report: Markdown plus SVG figures.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Held-out recordings for the report: estimated with every model variant and
+    /// compared with their thermocouple, never calibrated from.
+    #[arg(long, num_args = 1..)]
+    pub holdout: Vec<PathBuf>,
+    /// Read columns named differently: TARGET=SOURCE[*FACTOR] (repeatable, or a comma list).
+    #[arg(long, value_name = "TARGET=SOURCE")]
+    pub columns: Vec<String>,
+    /// Daemon configuration whose estimator settings the report's held-out runs use.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Drive of `--config` whose settings to use.
+    #[arg(long, default_value_t = 0)]
+    pub drive: u32,
+    /// Override an estimator setting for the held-out runs (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Print the summary as JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// No progress bars.
+    #[arg(long)]
+    pub quiet: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`pmtemp calibrate` is not implemented yet (issue 4)")
+/// Reads and checks a motor file; errors name the file, and the key (with its line for
+/// syntax and type errors).
+pub fn load_motor(path: &Path) -> anyhow::Result<MotorFile> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read motor file {}", path.display()))?;
+    let motor: MotorFile =
+        toml::from_str(&text).map_err(|e| anyhow::anyhow!("motor file {}: {e}", path.display()))?;
+    motor
+        .validate()
+        .map_err(|e| anyhow::anyhow!("motor file {}: {e}", path.display()))?;
+    Ok(motor)
+}
+
+/// Rows per chunk of streamed detection.
+const CHUNK_ROWS: usize = 1 << 18;
+
+fn bar(quiet: bool, message: String) -> ProgressBar {
+    if quiet {
+        return ProgressBar::hidden();
+    }
+    let pb = ProgressBar::new_spinner();
+    pb.set_style(
+        ProgressStyle::with_template("{spinner} {msg} {human_pos} rows ({per_sec}, {elapsed})")
+            .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+    );
+    pb.set_message(message);
+    pb
+}
+
+/// Stream one recording file through steady-segment detection.
+pub fn detect_file(
+    path: &Path,
+    opts: &ReadOptions,
+    motor: &MotorFile,
+    quiet: bool,
+) -> anyhow::Result<RecordingSegments> {
+    let mut reader = RecordingReader::open(path, opts)?;
+    let columns = reader.channel_names();
+    if !columns.iter().any(|c| c == names::T_MAGNET_C) {
+        bail!(calibration::CalibrationError::NoThermocouple {
+            recording: path.display().to_string()
+        });
+    }
+    let pb = bar(quiet, format!("steady segments in {}", path.display()));
+    let mut detector: Option<SegmentDetector> = None;
+    while let Some(chunk) = reader.next_chunk(CHUNK_ROWS)? {
+        if detector.is_none() {
+            let dt = median_interval_s(&chunk.t_s);
+            let steady = &motor.calibration.steady;
+            if dt >= steady.gap_s {
+                bail!(
+                    "{}: samples are {dt} s apart, not less than calibration.steady.gap_s = {} s, so every row would be a gap between recordings; set gap_s to a few sample intervals (e.g. {}) in the motor file",
+                    path.display(),
+                    steady.gap_s,
+                    3.0 * dt
+                );
+            }
+        }
+        let d = detector.get_or_insert_with(|| {
+            SegmentDetector::new(&chunk, motor.calibration.steady, motor.pole_pairs)
+        });
+        d.push(&chunk);
+        pb.inc(chunk.len() as u64);
+    }
+    pb.finish_and_clear();
+    let Some(d) = detector else {
+        bail!("{}: the recording has no rows", path.display());
+    };
+    Ok(RecordingSegments {
+        name: path.display().to_string(),
+        report: d.finish(),
+    })
+}
+
+/// Median step of the first rows of `t_s` (0 for fewer than two rows).
+pub fn median_interval_s(t_s: &[f64]) -> f64 {
+    let mut d: Vec<f64> = t_s.windows(2).take(1000).map(|w| w[1] - w[0]).collect();
+    if d.is_empty() {
+        return 0.0;
+    }
+    d.sort_by(f64::total_cmp);
+    d[d.len() / 2]
+}
+
+struct Bars {
+    quiet: bool,
+    bar: Option<ProgressBar>,
+}
+
+impl Progress for Bars {
+    fn begin(&mut self, step: &str, total: u64) {
+        if self.quiet {
+            return;
+        }
+        let pb = ProgressBar::new(total);
+        pb.set_style(
+            ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} ({elapsed})")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        pb.set_message(step.to_string());
+        self.bar = Some(pb);
+    }
+
+    fn advance(&mut self, done: u64) {
+        if let Some(b) = &self.bar {
+            b.inc(done);
+        }
+    }
+
+    fn end(&mut self) {
+        if let Some(b) = self.bar.take() {
+            b.finish_and_clear();
+        }
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let started = Instant::now();
+    let motor = load_motor(&args.motor)?;
+    if let Some(dir) = &args.report {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create report directory {}", dir.display()))?;
+    }
+    let setup = super::estimate::resolve_estimator(args.config.as_deref(), args.drive, &args.set)?;
+    let opts = ReadOptions {
+        column_map: ColumnMap::parse(&args.columns)?,
+        pole_pairs: Some(motor.pole_pairs),
+        ..ReadOptions::default()
+    };
+    let mut segments = Vec::new();
+    let mut rows = 0usize;
+    for path in &args.data {
+        let s = detect_file(path, &opts, &motor, args.quiet)?;
+        rows += s.report.rows;
+        segments.push(s);
+    }
+    let detect_s = started.elapsed().as_secs_f64();
+    let mut bars = Bars {
+        quiet: args.quiet,
+        bar: None,
+    };
+    let cal = calibration::calibrate(&motor, &segments, &mut bars)?;
+    cal.model
+        .save(&args.out)
+        .with_context(|| format!("writing the table file {}", args.out.display()))?;
+    let total_s = started.elapsed().as_secs_f64();
+
+    let mut holdouts = Vec::new();
+    if args.report.is_some() {
+        for path in &args.holdout {
+            let rec = crate::recording::read(path, &opts)?;
+            holdouts.push(report::HoldoutRun::evaluate(
+                &path.display().to_string(),
+                rec,
+                &cal,
+                &setup,
+            )?);
+        }
+    } else if !args.holdout.is_empty() {
+        eprintln!("note: --holdout recordings are only used by the report; add --report DIR");
+    }
+    if args.json {
+        let summary = report::summary_json(&cal, &holdouts, rows, total_s);
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        print!("{}", report::summary_text(&cal));
+        println!(
+            "calibrated from {rows} rows in {total_s:.1} s ({:.0} rows/s in detection); wrote {}",
+            rows as f64 / detect_s.max(1e-9),
+            args.out.display()
+        );
+    }
+    if let Some(dir) = &args.report {
+        let index = report::write_report(dir, &cal, &holdouts, &setup)?;
+        if !args.json {
+            println!("report: {}", index.display());
+        }
+    }
+    Ok(())
+}
+
+/// Calibration from files, for tests and scripts that want the result in memory.
+pub fn calibrate_files(
+    motor: &MotorFile,
+    data: &[PathBuf],
+    opts: &ReadOptions,
+) -> anyhow::Result<Calibration> {
+    let mut segments = Vec::new();
+    for path in data {
+        segments.push(detect_file(path, opts, motor, true)?);
+    }
+    Ok(calibration::calibrate(
+        motor,
+        &segments,
+        &mut calibration::NoProgress,
+    )?)
 }

@@ -1,8 +1,391 @@
-//! `pmtemp loadtest`.
+//! `pmtemp loadtest`: producer, daemon and a subscriber as separate processes, with
+//! latency histograms, loss, producer deadline misses and CPU use per process; see
+//! [`crate::loadtest`].
+//!
+//! ```text
+//! pmtemp loadtest --rate 20000 --duration 60 --transport both --wait all --report out/
+//! pmtemp loadtest --sweep --duration 10 --wait poll --json
+//! ```
+//!
+//! Prints the Markdown tables (or, with `--json`, the JSON summary) on stdout and
+//! progress on stderr. With `--report DIR` it also writes `loadtest.md`, `loadtest.json`,
+//! `latency-cdf.svg` and, for a sweep, `sweep.svg`. Exit status 0 when every run could
+//! be carried out (and, with `--require-zero-loss`, lost nothing).
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use anyhow::{Context, Result, bail};
+
+use crate::loadtest::report::{self, Machine, Summary};
+use crate::loadtest::subscriber::{self, SubscriberOptions};
+use crate::loadtest::{self as lt, DaemonWait, RunResult, RunSpec, Settings, SubscriberMode};
+use crate::rt::RtOptions;
+use crate::transport::Transport;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TransportChoice {
+    Iceoryx2,
+    Uds,
+    /// Both, run after run, so that every report shows the ratio.
+    Both,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum WaitChoice {
+    Event,
+    Poll,
+    Adaptive,
+    All,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SubscriberChoice {
+    /// The same strategy as the daemon's wait.
+    Match,
+    Event,
+    Poll,
+    Adaptive,
+    /// A 1 kHz protection task reading the newest estimate.
+    Cyclic,
+    All,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Role {
+    Orchestrator,
+    Subscriber,
+}
 
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Sample rate of the producer, Hz.
+    #[arg(long, default_value_t = 20_000.0)]
+    pub rate: f64,
+    /// Seconds of samples per run.
+    #[arg(long, default_value_t = 10.0)]
+    pub duration: f64,
+    /// Transport of samples and estimates.
+    #[arg(long, value_enum, default_value = "iceoryx2")]
+    pub transport: TransportChoice,
+    /// The daemon's wait strategy (`all`: one run each).
+    #[arg(long, value_enum, default_value = "event")]
+    pub wait: WaitChoice,
+    /// The subscriber's wait strategy.
+    #[arg(long, value_enum, default_value = "match")]
+    pub subscriber: SubscriberChoice,
+    /// Sweep the rates of `--sweep-rates` (each for `--duration`), per combination up to
+    /// the first rate that loses samples.
+    #[arg(long)]
+    pub sweep: bool,
+    /// Rates of the sweep, Hz, ascending.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "1000,10000,20000,50000,100000,200000,300000,500000,1000000"
+    )]
+    pub sweep_rates: Vec<f64>,
+    /// Print the JSON summary instead of the Markdown tables.
+    #[arg(long)]
+    pub json: bool,
+    /// Write loadtest.md, loadtest.json and the SVG figures into this directory.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// SCHED_FIFO (and locked memory) for all three: producer at P+2, daemon P+1,
+    /// subscriber P. Without privileges each logs a warning and runs normally.
+    #[arg(long)]
+    pub rt_priority: Option<u8>,
+    /// CPUs of producer, daemon and subscriber, e.g. `0,1,0`.
+    #[arg(long, value_delimiter = ',')]
+    pub cpus: Vec<usize>,
+    /// Adaptive strategies (daemon and subscriber) wake this long before the next sample
+    /// is due, µs (at most half a period).
+    #[arg(long, default_value_t = 15.0)]
+    pub wake_ahead_us: f64,
+    /// The producer spins this long before each deadline instead of sleeping, µs.
+    #[arg(long)]
+    pub producer_spin_us: Option<f64>,
+    /// Period of the cyclic subscriber, µs.
+    #[arg(long, default_value_t = 1000.0)]
+    pub cyclic_period_us: f64,
+    /// Keep every run's directory (configuration, scenario, logs).
+    #[arg(long)]
+    pub keep_logs: bool,
+    /// Exit with status 2 if any run lost a sample.
+    #[arg(long)]
+    pub require_zero_loss: bool,
+    /// Internal: this process is a run's subscriber.
+    #[arg(long, value_enum, default_value = "orchestrator", hide = true)]
+    pub role: Role,
+    /// Internal (subscriber): the run's namespace.
+    #[arg(long, hide = true)]
+    pub namespace: Option<String>,
+    /// Internal (subscriber): where to write the report.
+    #[arg(long, hide = true)]
+    pub out: Option<PathBuf>,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`pmtemp loadtest` is not implemented yet (issue 6)")
+pub fn run(args: Args) -> Result<()> {
+    crate::daemon::logging::init("warn");
+    crate::ipc::init_iceoryx2_logging();
+    match args.role {
+        Role::Subscriber => run_subscriber(&args),
+        Role::Orchestrator => orchestrate(&args),
+    }
+}
+
+fn cpus(args: &Args) -> Result<Option<[usize; 3]>> {
+    match args.cpus.as_slice() {
+        [] => Ok(None),
+        &[p, d, s] => Ok(Some([p, d, s])),
+        other => bail!(
+            "--cpus takes three CPUs (producer,daemon,subscriber), got {}",
+            other.len()
+        ),
+    }
+}
+
+fn run_subscriber(args: &Args) -> Result<()> {
+    let transport = match args.transport {
+        TransportChoice::Iceoryx2 => Transport::Iceoryx2,
+        TransportChoice::Uds => Transport::Uds,
+        TransportChoice::Both => bail!("--role subscriber needs one --transport"),
+    };
+    let mode = match args.subscriber {
+        SubscriberChoice::Event => SubscriberMode::Event,
+        SubscriberChoice::Poll => SubscriberMode::Poll,
+        SubscriberChoice::Adaptive => SubscriberMode::Adaptive,
+        SubscriberChoice::Cyclic => SubscriberMode::Cyclic,
+        SubscriberChoice::Match | SubscriberChoice::All => {
+            bail!("--role subscriber needs one concrete --subscriber mode")
+        }
+    };
+    let rt = RtOptions {
+        sched_fifo_priority: args.rt_priority,
+        cpu_affinity: cpus(args)?.map(|c| vec![c[2]]),
+        lock_memory: args.rt_priority.is_some(),
+    };
+    rt.validate().map_err(anyhow::Error::msg)?;
+    let opts = SubscriberOptions {
+        namespace: args
+            .namespace
+            .clone()
+            .context("--role subscriber needs --namespace")?,
+        drive_id: 0,
+        transport,
+        mode,
+        period_ns: (1e9 / positive(args.rate, "--rate")?) as u64,
+        wake_ahead_ns: (args.wake_ahead_us.max(0.0) * 1e3) as u64,
+        cyclic_period_ns: (positive(args.cyclic_period_us, "--cyclic-period-us")? * 1e3) as u64,
+        out: args.out.clone().context("--role subscriber needs --out")?,
+        rt,
+        connect_timeout_s: 20.0,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("cannot install the SIGINT/SIGTERM handler")?;
+    }
+    subscriber::run(&opts, &stop)?;
+    Ok(())
+}
+
+fn positive(v: f64, what: &str) -> Result<f64> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        bail!("{what} must be a positive number, got {v}")
+    }
+}
+
+fn orchestrate(args: &Args) -> Result<()> {
+    positive(args.rate, "--rate")?;
+    positive(args.duration, "--duration")?;
+    positive(args.cyclic_period_us, "--cyclic-period-us")?;
+    if let Some(p) = args.rt_priority
+        && !(1..=97).contains(&p)
+    {
+        bail!("--rt-priority {p}: must be 1..=97 (the producer runs at P+2)");
+    }
+    let transports: Vec<Transport> = match args.transport {
+        TransportChoice::Iceoryx2 => vec![Transport::Iceoryx2],
+        TransportChoice::Uds => vec![Transport::Uds],
+        TransportChoice::Both => vec![Transport::Iceoryx2, Transport::Uds],
+    };
+    let waits: Vec<DaemonWait> = match args.wait {
+        WaitChoice::Event => vec![DaemonWait::Event],
+        WaitChoice::Poll => vec![DaemonWait::Poll],
+        WaitChoice::Adaptive => vec![DaemonWait::Adaptive],
+        WaitChoice::All => DaemonWait::ALL.to_vec(),
+    };
+    let subscribers = |w: DaemonWait| -> Vec<SubscriberMode> {
+        match args.subscriber {
+            SubscriberChoice::Match => vec![match w {
+                DaemonWait::Event => SubscriberMode::Event,
+                DaemonWait::Poll => SubscriberMode::Poll,
+                DaemonWait::Adaptive => SubscriberMode::Adaptive,
+            }],
+            SubscriberChoice::Event => vec![SubscriberMode::Event],
+            SubscriberChoice::Poll => vec![SubscriberMode::Poll],
+            SubscriberChoice::Adaptive => vec![SubscriberMode::Adaptive],
+            SubscriberChoice::Cyclic => vec![SubscriberMode::Cyclic],
+            SubscriberChoice::All => SubscriberMode::ALL.to_vec(),
+        }
+    };
+    // Transports innermost, so that the two runs of a ratio are taken side by side.
+    let mut combos = Vec::new();
+    for &w in &waits {
+        for sm in subscribers(w) {
+            for &t in &transports {
+                combos.push((t, w, sm));
+            }
+        }
+    }
+    let mut rates = args.sweep_rates.clone();
+    if args.sweep {
+        if rates.is_empty() || rates.iter().any(|r| !(r.is_finite() && *r > 0.0)) {
+            bail!("--sweep-rates must be positive rates in Hz");
+        }
+        rates.sort_by(f64::total_cmp);
+        rates.dedup();
+    }
+
+    let work_dir = match &args.report {
+        Some(d) => d.join("runs"),
+        None => std::env::temp_dir().join(format!("pmtemp-loadtest-{}", std::process::id())),
+    };
+    std::fs::create_dir_all(&work_dir)
+        .with_context(|| format!("cannot create {}", work_dir.display()))?;
+    let settings = Settings {
+        exe: std::env::current_exe().context("cannot locate the pmtemp binary")?,
+        work_dir: work_dir.clone(),
+        keep_logs: args.keep_logs,
+        rt_priority: args.rt_priority,
+        cpus: cpus(args)?,
+        wake_ahead_us: args.wake_ahead_us.max(0.0),
+        producer_spin_us: args.producer_spin_us,
+        cyclic_period_us: args.cyclic_period_us,
+    };
+    let command = std::env::args()
+        .map(|a| if a.contains(' ') { format!("'{a}'") } else { a })
+        .collect::<Vec<_>>()
+        .join(" ");
+    let started_unix_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+
+    let mut runs: Vec<RunResult> = Vec::new();
+    let mut failures: Vec<String> = Vec::new();
+    let mut sweeps = Vec::new();
+    let mut index = 0usize;
+    let mut on_run = |r: Result<RunResult>| -> Result<Option<RunResult>> {
+        match r {
+            Ok(r) => {
+                let l = &r.subscriber.sample_to_estimate;
+                eprintln!(
+                    "{}: sample→estimate p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs; lost {}, \
+                     missing {}, producer misses {:.3} %, CPU daemon {:.0} %",
+                    r.label,
+                    l.p50_us,
+                    l.p99_us,
+                    l.p999_us,
+                    r.lost_samples,
+                    r.missing_at_subscriber,
+                    r.deadline_miss_pct,
+                    r.cpu.daemon_pct
+                );
+                runs.push(r.clone());
+                Ok(Some(r))
+            }
+            Err(e) => {
+                eprintln!("FAILED: {e:#}");
+                failures.push(format!("{e:#}"));
+                Ok(None)
+            }
+        }
+    };
+    for &(transport, wait, subscriber) in &combos {
+        let base = RunSpec {
+            transport,
+            wait,
+            subscriber,
+            rate_hz: args.rate,
+            duration_s: args.duration,
+        };
+        if args.sweep {
+            sweeps.push(lt::sweep(
+                &base,
+                &rates,
+                &settings,
+                &mut index,
+                &mut on_run,
+            )?);
+        } else {
+            eprintln!("running {} for {} s", base.label(), args.duration);
+            let r = lt::run_one(&base, &settings, index);
+            index += 1;
+            on_run(r)?;
+        }
+    }
+
+    let summary = Summary::new(
+        Machine::describe(),
+        command,
+        started_unix_s,
+        runs,
+        sweeps,
+        failures,
+    );
+    let md = report::markdown(&summary);
+    if let Some(dir) = &args.report {
+        std::fs::write(dir.join("loadtest.md"), &md)?;
+        std::fs::write(
+            dir.join("loadtest.json"),
+            serde_json::to_string_pretty(&summary)?,
+        )?;
+        let refs: Vec<&RunResult> = summary.runs.iter().collect();
+        if !refs.is_empty() {
+            if args.sweep {
+                report::sweep_plot(&dir.join("sweep.svg"), &refs)?;
+                // The CDFs of a sweep: each combination at its highest zero-loss rate.
+                let best: Vec<&RunResult> = summary
+                    .sweeps
+                    .iter()
+                    .filter_map(|w| {
+                        summary.runs.iter().find(|r| {
+                            (r.spec.transport, r.spec.wait, r.spec.subscriber)
+                                == (w.transport, w.wait, w.subscriber)
+                                && Some(r.spec.rate_hz) == w.highest_zero_loss_hz
+                        })
+                    })
+                    .collect();
+                if !best.is_empty() {
+                    report::cdf_plot(&dir.join("latency-cdf.svg"), &best)?;
+                }
+            } else {
+                report::cdf_plot(&dir.join("latency-cdf.svg"), &refs)?;
+            }
+        }
+        if !args.keep_logs {
+            // Only failed runs left a directory behind.
+            let _ = std::fs::remove_dir(&work_dir);
+        }
+        eprintln!("report written to {}", dir.display());
+    } else if !args.keep_logs {
+        let _ = std::fs::remove_dir(&work_dir);
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summary.compact())?);
+    } else {
+        print!("{md}");
+    }
+    if !summary.failures.is_empty() {
+        bail!("{} run(s) failed (see above)", summary.failures.len());
+    }
+    if args.require_zero_loss && summary.runs.iter().any(|r| !r.zero_loss) {
+        eprintln!("--require-zero-loss: a run lost samples");
+        std::process::exit(2);
+    }
+    Ok(())
 }

@@ -1,0 +1,646 @@
+//! The iceoryx2 subscriber side: [`Client`].
+//!
+//! # Connection life cycle
+//!
+//! The client only ever *opens* the daemon's services, it never creates them: the daemon
+//! is the one place that decides their settings ([`pmtemp_shared::qos`]) and owns their
+//! files (and so their permissions). When they do not exist yet, [`Client::connect`]
+//! still succeeds and the client reads [`Reading::NoEstimator`]; it retries opening them
+//! once per [`ClientConfig::retry_interval`] from inside [`Client::latest`],
+//! [`Client::wait_next`] and [`Client::status`].
+//!
+//! While connected, the client notices by itself that the estimator went away and came
+//! back:
+//!
+//! * A daemon that stops (cleanly or by `kill -9`) stops sending: readings turn
+//!   [`Reading::Stale`] once the newest estimate is older than [`ClientConfig::max_age`].
+//! * A daemon that restarts opens the same services again (the client keeps them alive),
+//!   and its new publisher is picked up on the next receive.
+//! * When the estimates service has no publisher and nothing arrived for a retry
+//!   interval, the client drops its ports and opens the services again, so that a service
+//!   that was removed underneath it and created anew is found.
+//! * When a publisher is registered but nothing arrives for longer than `max_age`, the
+//!   client asks iceoryx2 to clean up dead nodes of the service (at most once per
+//!   [`DEAD_NODE_CLEANUP_INTERVAL`]), which removes the port of a `kill -9`ed daemon.
+//!
+//! # Hot path
+//!
+//! Once connected and receiving, `latest()` and `wait_next()` do not allocate and do not
+//! panic: they read `CLOCK_MONOTONIC`, drain the subscriber (copying each 104-byte
+//! estimate out of shared memory) and classify the newest one. Opening services again
+//! (only while no estimate arrives) allocates.
+
+use crate::clock::monotonic_now_ns;
+use crate::reading::Reading;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+use pmtemp_shared::{
+    DEFAULT_NAMESPACE, DriveStatus, LAYOUT_VERSION, ServiceNames, TemperatureEstimate, qos,
+};
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// How often, at most, a client asks iceoryx2 to remove the ports of dead nodes.
+pub const DEAD_NODE_CLEANUP_INTERVAL: Duration = Duration::from_secs(1);
+
+/// Samples the client's estimate subscriber buffers. It only wants the newest, and the
+/// service overwrites the oldest when full (safe overflow), so a slow client never holds
+/// the daemon back.
+const ESTIMATE_SUBSCRIBER_BUFFER: usize = 4;
+const STATUS_SUBSCRIBER_BUFFER: usize = 2;
+
+/// How a [`Client`] finds and judges estimates.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClientConfig {
+    /// iceoryx2 service namespace; must match the daemon's (default
+    /// [`DEFAULT_NAMESPACE`]).
+    pub namespace: String,
+    /// An estimate older than this (by `CLOCK_MONOTONIC`) is [`Reading::Stale`].
+    pub max_age: Duration,
+    /// How often to retry opening the services while no estimator is reachable; also
+    /// the longest single sleep inside [`Client::wait_next`].
+    pub retry_interval: Duration,
+    /// iceoryx2 configuration file (TOML) the daemon also uses; `None` uses iceoryx2's
+    /// default lookup (`IOX2_CONFIG`-style project, user and global files, else built-in
+    /// defaults).
+    pub iceoryx2_config_file: Option<PathBuf>,
+}
+
+impl Default for ClientConfig {
+    fn default() -> Self {
+        Self {
+            namespace: DEFAULT_NAMESPACE.to_string(),
+            max_age: Duration::from_millis(100),
+            retry_interval: Duration::from_millis(100),
+            iceoryx2_config_file: None,
+        }
+    }
+}
+
+/// Why a client could not be set up (or, through [`Client::last_error`], why it cannot
+/// reconnect).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ClientError {
+    #[error("client config: `{field}` {problem}")]
+    InvalidConfig {
+        field: &'static str,
+        problem: String,
+    },
+    #[error(
+        "namespace {namespace:?} gives the invalid iceoryx2 service name {name:?} ({detail}); \
+         use letters, digits, '-', '_' and '/' only"
+    )]
+    InvalidServiceName {
+        namespace: String,
+        name: String,
+        detail: String,
+    },
+    #[error(
+        "cannot load the iceoryx2 config file {path}: {detail}; check that it exists and is \
+         readable TOML"
+    )]
+    Iceoryx2Config { path: String, detail: String },
+    #[error("cannot create the iceoryx2 node: {detail}")]
+    Node { detail: String },
+    #[error(
+        "service {service} exists but does not match this client ({detail}); the daemon was \
+         probably built with another message layout (this client has LAYOUT_VERSION \
+         {LAYOUT_VERSION}) or other service settings; run daemon and client from the same \
+         pmtemp release"
+    )]
+    Incompatible { service: String, detail: String },
+    #[error(
+        "no permission to open service {service}; run as the daemon's user or as a member of \
+         its group"
+    )]
+    Permission { service: String },
+    #[error("cannot open service {service}: {detail}")]
+    Open { service: String, detail: String },
+}
+
+/// Counters of one client, for diagnostics.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ClientStats {
+    /// Estimates accepted (for this drive, not older than the newest held).
+    pub received: u64,
+    /// Estimates on this drive's service that named another drive: ignored.
+    pub wrong_drive: u64,
+    /// Estimates not newer than the newest held (e.g. the same one replayed from history
+    /// on reconnect): ignored.
+    pub out_of_order: u64,
+    /// Estimates the client never saw between two accepted ones (sequence gaps), because
+    /// it drained less often than the daemon published. Harmless: only the newest counts.
+    pub skipped: u64,
+    /// Successful openings of the services (first connection and every reconnection).
+    pub connects: u64,
+    /// Receive or wait calls that failed inside iceoryx2.
+    pub ipc_errors: u64,
+    /// Dead-node cleanups this client performed.
+    pub dead_nodes_cleaned: u64,
+}
+
+type EstimateFactory = publish_subscribe::PortFactory<ipc::Service, TemperatureEstimate, ()>;
+type StatusFactory = publish_subscribe::PortFactory<ipc::Service, DriveStatus, ()>;
+
+/// The opened services of one drive. Ports keep their service alive on their own, so the
+/// field order does not matter for dropping.
+struct Ports {
+    estimates: EstimateFactory,
+    estimate_sub: Subscriber<ipc::Service, TemperatureEstimate, ()>,
+    _events: event::PortFactory<ipc::Service>,
+    listener: Listener<ipc::Service>,
+    _status: StatusFactory,
+    status_sub: Subscriber<ipc::Service, DriveStatus, ()>,
+}
+
+struct ServiceNamesIox {
+    estimates: ServiceName,
+    estimate_events: ServiceName,
+    status: ServiceName,
+}
+
+/// What the client knows about the drive, kept across reconnections.
+#[derive(Default)]
+struct Held {
+    newest: Option<TemperatureEstimate>,
+    /// `CLOCK_MONOTONIC` when the newest estimate was received.
+    newest_rx_ns: Option<u64>,
+    status: Option<DriveStatus>,
+    stats: ClientStats,
+}
+
+/// Subscription to one drive's estimates and status.
+///
+/// Not `Send`: iceoryx2's `ipc::Service` ports are single-threaded; create the client on
+/// the thread that reads it.
+pub struct Client {
+    drive_id: u32,
+    max_age: Duration,
+    retry_ns: u64,
+    names: ServiceNamesIox,
+    node: Node<ipc::Service>,
+    ports: Option<Ports>,
+    held: Held,
+    next_maintenance_ns: u64,
+    next_cleanup_ns: u64,
+    last_error: Option<ClientError>,
+}
+
+impl std::fmt::Debug for Client {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Client")
+            .field("drive_id", &self.drive_id)
+            .field("service", &self.names.estimates.as_str())
+            .field("connected", &self.ports.is_some())
+            .field("stats", &self.held.stats)
+            .finish()
+    }
+}
+
+fn service_name(namespace: &str, name: &str) -> Result<ServiceName, ClientError> {
+    ServiceName::new(name).map_err(|e| ClientError::InvalidServiceName {
+        namespace: namespace.to_string(),
+        name: name.to_string(),
+        detail: e.to_string(),
+    })
+}
+
+fn duration_ns(d: Duration) -> u64 {
+    u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
+}
+
+/// How an open failure is treated: absent services are waited for (retried); everything
+/// else is a refusal that retrying will not cure by itself.
+enum ServiceOpenKind {
+    Absent,
+    Incompatible,
+    Permission,
+    Other,
+}
+
+fn pubsub_open_kind(
+    e: iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError,
+) -> ServiceOpenKind {
+    use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as E;
+    match e {
+        E::DoesNotExist | E::IsMarkedForDestruction | E::HangsInCreation | E::Interrupt => {
+            ServiceOpenKind::Absent
+        }
+        E::IncompatibleTypes
+        | E::IncompatibleMessagingPattern
+        | E::IncompatibleAttributes
+        | E::DoesNotSupportRequestedMinBufferSize
+        | E::DoesNotSupportRequestedMinHistorySize
+        | E::DoesNotSupportRequestedMinSubscriberBorrowedSamples
+        | E::DoesNotSupportRequestedAmountOfPublishers
+        | E::DoesNotSupportRequestedAmountOfSubscribers
+        | E::DoesNotSupportRequestedAmountOfNodes
+        | E::IncompatibleOverflowBehavior
+        | E::VersionMismatch
+        | E::UnableToAcquireTypeDefinition
+        | E::InvalidTypeDefinition => ServiceOpenKind::Incompatible,
+        E::InsufficientPermissions => ServiceOpenKind::Permission,
+        E::InternalFailure
+        | E::ServiceInCorruptedState
+        | E::ExceedsMaxNumberOfNodes
+        | E::UnableToCreateServiceTag => ServiceOpenKind::Other,
+    }
+}
+
+fn event_open_kind(e: iceoryx2::service::builder::event::EventOpenError) -> ServiceOpenKind {
+    use iceoryx2::service::builder::event::EventOpenError as E;
+    match e {
+        E::DoesNotExist | E::IsMarkedForDestruction | E::HangsInCreation | E::Interrupt => {
+            ServiceOpenKind::Absent
+        }
+        E::IncompatibleMessagingPattern
+        | E::IncompatibleAttributes
+        | E::IncompatibleDeadline
+        | E::IncompatibleNotifierCreatedEvent
+        | E::IncompatibleNotifierDroppedEvent
+        | E::IncompatibleNotifierDeadEvent
+        | E::DoesNotSupportRequestedAmountOfNotifiers
+        | E::DoesNotSupportRequestedAmountOfListeners
+        | E::DoesNotSupportRequestedMaxEventId
+        | E::DoesNotSupportRequestedAmountOfNodes
+        | E::VersionMismatch => ServiceOpenKind::Incompatible,
+        E::InsufficientPermissions => ServiceOpenKind::Permission,
+        E::ServiceInCorruptedState
+        | E::InternalFailure
+        | E::ExceedsMaxNumberOfNodes
+        | E::UnableToCreateServiceTag => ServiceOpenKind::Other,
+    }
+}
+
+impl Client {
+    /// Sets up the subscription of drive `drive_id`.
+    ///
+    /// Succeeds when no daemon runs yet (readings are then [`Reading::NoEstimator`] until
+    /// one starts). Fails on a bad config, when the iceoryx2 node cannot be created, and
+    /// when the services exist but refuse this client (different message layout or
+    /// settings, no permission), because waiting would not cure those.
+    pub fn connect(drive_id: u32, config: &ClientConfig) -> Result<Client, ClientError> {
+        if config.max_age.is_zero() {
+            return Err(ClientError::InvalidConfig {
+                field: "max_age",
+                problem: "must be greater than zero".into(),
+            });
+        }
+        if config.retry_interval.is_zero() {
+            return Err(ClientError::InvalidConfig {
+                field: "retry_interval",
+                problem: "must be greater than zero".into(),
+            });
+        }
+        if config.namespace.is_empty() {
+            return Err(ClientError::InvalidConfig {
+                field: "namespace",
+                problem: format!(
+                    "must not be empty (the daemon's default is {DEFAULT_NAMESPACE:?})"
+                ),
+            });
+        }
+        let ns = &config.namespace;
+        let names = ServiceNames::new(ns, drive_id);
+        let names = ServiceNamesIox {
+            estimates: service_name(ns, &names.estimates)?,
+            estimate_events: service_name(ns, &names.estimate_events)?,
+            status: service_name(ns, &names.status)?,
+        };
+
+        let node_name = NodeName::new("pmtemp-client").map_err(|e| ClientError::Node {
+            detail: format!("invalid node name: {e:?}"),
+        })?;
+        // The client lives inside protection software that has its own signal handling:
+        // it must not take SIGINT/SIGTERM away from it.
+        let builder = NodeBuilder::new()
+            .name(&node_name)
+            .signal_handling_mode(SignalHandlingMode::Disabled);
+        let node = match &config.iceoryx2_config_file {
+            Some(path) => {
+                let text = path.to_string_lossy();
+                let file =
+                    FilePath::new(text.as_bytes()).map_err(|e| ClientError::Iceoryx2Config {
+                        path: text.to_string(),
+                        detail: format!("not a valid file path ({e:?})"),
+                    })?;
+                let iox_config =
+                    Config::from_file(&file).map_err(|e| ClientError::Iceoryx2Config {
+                        path: text.to_string(),
+                        detail: format!("{e:?}"),
+                    })?;
+                builder.config(&iox_config).create::<ipc::Service>()
+            }
+            None => builder.create::<ipc::Service>(),
+        }
+        .map_err(|e| ClientError::Node {
+            detail: format!("{e:?}"),
+        })?;
+
+        let mut client = Client {
+            drive_id,
+            max_age: config.max_age,
+            retry_ns: duration_ns(config.retry_interval),
+            names,
+            node,
+            ports: None,
+            held: Held::default(),
+            next_maintenance_ns: 0,
+            next_cleanup_ns: 0,
+            last_error: None,
+        };
+        match client.open_ports() {
+            Ok(Some(ports)) => {
+                client.ports = Some(ports);
+                client.held.stats.connects += 1;
+            }
+            Ok(None) => {}
+            Err(e) => return Err(e),
+        }
+        client.next_maintenance_ns = monotonic_now_ns().saturating_add(client.retry_ns);
+        Ok(client)
+    }
+
+    /// The drive this client follows.
+    pub fn drive_id(&self) -> u32 {
+        self.drive_id
+    }
+
+    /// The newest reading, after draining every estimate that arrived. Never blocks.
+    pub fn latest(&mut self) -> Reading {
+        let now_ns = monotonic_now_ns();
+        self.maintain(now_ns);
+        self.drain_estimates(now_ns);
+        self.reading_at(monotonic_now_ns())
+    }
+
+    /// Waits, without spinning, until an estimate arrives that no earlier `latest()` or
+    /// `wait_next()` call returned, or until `timeout` passes; then returns the newest
+    /// reading (which is [`Reading::Stale`] if the wait timed out on an old estimate).
+    ///
+    /// Blocks on the daemon's `estimate_events` service (iceoryx2 listener). While no
+    /// estimator is reachable it sleeps in steps of [`ClientConfig::retry_interval`] and
+    /// retries opening the services. Returns early, with the current reading, when a
+    /// signal interrupts the wait, so a caller can check its shutdown flag.
+    pub fn wait_next(&mut self, timeout: Duration) -> Reading {
+        let start_ns = monotonic_now_ns();
+        let deadline_ns = start_ns.saturating_add(duration_ns(timeout));
+        let mut now_ns = start_ns;
+        loop {
+            self.maintain(now_ns);
+            if self.drain_estimates(now_ns) > 0 || now_ns >= deadline_ns {
+                return self.reading_at(monotonic_now_ns());
+            }
+            let slice = Duration::from_nanos((deadline_ns - now_ns).min(self.retry_ns));
+            match &self.ports {
+                Some(p) => match p.listener.timed_wait(|_| {}, slice) {
+                    Ok(_) => {}
+                    Err(ListenerWaitError::InterruptSignal) => {
+                        return self.reading_at(monotonic_now_ns());
+                    }
+                    Err(_) => {
+                        // A broken listener must not turn the wait into a busy loop.
+                        self.held.stats.ipc_errors += 1;
+                        std::thread::sleep(slice);
+                    }
+                },
+                None => std::thread::sleep(slice),
+            }
+            now_ns = monotonic_now_ns();
+        }
+    }
+
+    /// The newest [`DriveStatus`] received (kept across reconnections); `None` before the
+    /// first. Its age is `clock::age_of(status.publish_timestamp_ns)`.
+    pub fn status(&mut self) -> Option<DriveStatus> {
+        let now_ns = monotonic_now_ns();
+        self.maintain(now_ns);
+        if let Some(p) = &self.ports {
+            loop {
+                match p.status_sub.receive() {
+                    Ok(Some(sample)) => {
+                        let s = *sample.payload();
+                        if s.drive_id == self.drive_id {
+                            self.held.status = Some(s);
+                        } else {
+                            self.held.stats.wrong_drive += 1;
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(_) => {
+                        self.held.stats.ipc_errors += 1;
+                        break;
+                    }
+                }
+            }
+        }
+        self.held.status
+    }
+
+    /// Whether the daemon's services are open right now.
+    pub fn is_connected(&self) -> bool {
+        self.ports.is_some()
+    }
+
+    /// Whether a publisher is registered on the estimates service (a `kill -9`ed daemon
+    /// stays registered until dead-node cleanup removes it).
+    pub fn estimator_present(&self) -> bool {
+        self.ports
+            .as_ref()
+            .is_some_and(|p| p.estimates.dynamic_config().number_of_publishers() > 0)
+    }
+
+    pub fn stats(&self) -> ClientStats {
+        self.held.stats
+    }
+
+    /// Why the last attempt to (re)open the services was refused, if it was. Cleared by
+    /// the next successful connection.
+    pub fn last_error(&self) -> Option<&ClientError> {
+        self.last_error.as_ref()
+    }
+
+    fn reading_at(&self, now_ns: u64) -> Reading {
+        // Publisher presence only matters (and is only looked up) without any estimate.
+        let present = self.held.newest.is_none() && self.estimator_present();
+        Reading::classify(self.held.newest.as_ref(), now_ns, self.max_age, present)
+    }
+
+    /// Copies every pending estimate out; returns how many were accepted.
+    fn drain_estimates(&mut self, now_ns: u64) -> usize {
+        let Some(p) = &self.ports else {
+            return 0;
+        };
+        let held = &mut self.held;
+        let mut accepted = 0;
+        loop {
+            let est = match p.estimate_sub.receive() {
+                Ok(Some(sample)) => *sample.payload(),
+                Ok(None) => break,
+                Err(_) => {
+                    held.stats.ipc_errors += 1;
+                    break;
+                }
+            };
+            if est.drive_id != self.drive_id {
+                held.stats.wrong_drive += 1;
+                continue;
+            }
+            if let Some(prev) = &held.newest {
+                // Monotonic timestamps order estimates across daemon restarts, where
+                // sequence numbers start over; an equal one is the same estimate again.
+                // A held timestamp from the future is a fault and must not block newer
+                // estimates forever.
+                let prev_trusted = prev.publish_timestamp_ns <= now_ns;
+                if prev_trusted && est.publish_timestamp_ns <= prev.publish_timestamp_ns {
+                    held.stats.out_of_order += 1;
+                    continue;
+                }
+                // Saturating: sequence numbers come from another process.
+                held.stats.skipped = held
+                    .stats
+                    .skipped
+                    .saturating_add(est.sequence.saturating_sub(prev.sequence).saturating_sub(1));
+            }
+            held.newest = Some(est);
+            held.newest_rx_ns = Some(now_ns);
+            held.stats.received += 1;
+            accepted += 1;
+        }
+        accepted
+    }
+
+    /// Reopens or cleans up when nothing arrives; does nothing more than a comparison
+    /// while estimates flow.
+    fn maintain(&mut self, now_ns: u64) {
+        if now_ns < self.next_maintenance_ns {
+            return;
+        }
+        self.next_maintenance_ns = now_ns.saturating_add(self.retry_ns);
+        let quiet_ns = self
+            .held
+            .newest_rx_ns
+            .map_or(u64::MAX, |t| now_ns.saturating_sub(t));
+        if quiet_ns < self.retry_ns {
+            return;
+        }
+        let publishers = self
+            .ports
+            .as_ref()
+            .map(|p| p.estimates.dynamic_config().number_of_publishers());
+        match publishers {
+            Some(0) => {
+                // Nobody publishes: the service may be an orphan that the daemon cannot
+                // see any more (removed and created anew). Let go of it and look again;
+                // if we were its last user, iceoryx2 removes it now.
+                self.ports = None;
+                self.reopen();
+            }
+            Some(_) => {
+                if quiet_ns > duration_ns(self.max_age) && now_ns >= self.next_cleanup_ns {
+                    self.next_cleanup_ns =
+                        now_ns.saturating_add(duration_ns(DEAD_NODE_CLEANUP_INTERVAL));
+                    if let Some(p) = &self.ports {
+                        let state = p.estimates.try_cleanup_dead_nodes();
+                        self.held.stats.dead_nodes_cleaned += state.cleanups;
+                    }
+                }
+            }
+            None => self.reopen(),
+        }
+    }
+
+    fn reopen(&mut self) {
+        match self.open_ports() {
+            Ok(Some(ports)) => {
+                self.ports = Some(ports);
+                self.held.stats.connects += 1;
+                self.last_error = None;
+            }
+            Ok(None) => {}
+            Err(e) => self.last_error = Some(e),
+        }
+    }
+
+    /// Opens the three services of the drive; `Ok(None)` when they are not there yet.
+    fn open_ports(&self) -> Result<Option<Ports>, ClientError> {
+        let estimates = match self
+            .node
+            .service_builder(&self.names.estimates)
+            .publish_subscribe::<TemperatureEstimate>()
+            .history_size(qos::ESTIMATE_HISTORY)
+            .enable_safe_overflow(true)
+            .open()
+        {
+            Ok(f) => f,
+            Err(e) => return refused_or_absent(&self.names.estimates, pubsub_open_kind(e), e),
+        };
+        let events = match self
+            .node
+            .service_builder(&self.names.estimate_events)
+            .event()
+            .open()
+        {
+            Ok(f) => f,
+            Err(e) => {
+                return refused_or_absent(&self.names.estimate_events, event_open_kind(e), e);
+            }
+        };
+        let status = match self
+            .node
+            .service_builder(&self.names.status)
+            .publish_subscribe::<DriveStatus>()
+            .history_size(qos::STATUS_HISTORY)
+            .enable_safe_overflow(true)
+            .open()
+        {
+            Ok(f) => f,
+            Err(e) => return refused_or_absent(&self.names.status, pubsub_open_kind(e), e),
+        };
+        let port_err = |service: &ServiceName, detail: String| ClientError::Open {
+            service: service.as_str().to_string(),
+            detail,
+        };
+        let estimate_sub = estimates
+            .subscriber_builder()
+            .buffer_size(ESTIMATE_SUBSCRIBER_BUFFER.max(qos::ESTIMATE_HISTORY))
+            .history_request(qos::ESTIMATE_HISTORY)
+            .create()
+            .map_err(|e| port_err(&self.names.estimates, format!("subscriber: {e:?}")))?;
+        let listener = events
+            .listener_builder()
+            .create()
+            .map_err(|e| port_err(&self.names.estimate_events, format!("listener: {e:?}")))?;
+        let status_sub = status
+            .subscriber_builder()
+            .buffer_size(STATUS_SUBSCRIBER_BUFFER.max(qos::STATUS_HISTORY))
+            .history_request(qos::STATUS_HISTORY)
+            .create()
+            .map_err(|e| port_err(&self.names.status, format!("subscriber: {e:?}")))?;
+        Ok(Some(Ports {
+            estimates,
+            estimate_sub,
+            _events: events,
+            listener,
+            _status: status,
+            status_sub,
+        }))
+    }
+}
+
+fn refused_or_absent<E: std::fmt::Debug>(
+    service: &ServiceName,
+    kind: ServiceOpenKind,
+    e: E,
+) -> Result<Option<Ports>, ClientError> {
+    let service = service.as_str().to_string();
+    let detail = format!("{e:?}");
+    Err(match kind {
+        ServiceOpenKind::Absent => return Ok(None),
+        ServiceOpenKind::Incompatible => ClientError::Incompatible { service, detail },
+        ServiceOpenKind::Permission => ClientError::Permission { service },
+        ServiceOpenKind::Other => ClientError::Open { service, detail },
+    })
+}

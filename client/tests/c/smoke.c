@@ -1,0 +1,46 @@
+/* Exercises pmtemp_client.h against libpmtemp_client.so: usage `smoke NAMESPACE`.
+ * Prints one line per phase; exit 0 only if a fresh estimate of 77 degC arrived. */
+#include "pmtemp_client.h"
+
+#include <stdio.h>
+
+int main(int argc, char **argv) {
+    if (argc != 2) {
+        fprintf(stderr, "usage: smoke NAMESPACE\n");
+        return 2;
+    }
+    if (pmtemp_client_layout_version() != PMTEMP_LAYOUT_VERSION ||
+        pmtemp_client_reading_size() != sizeof(pmtemp_reading)) {
+        fprintf(stderr, "header does not match the library\n");
+        return 3;
+    }
+    char err[256];
+    pmtemp_client *c = NULL;
+    if (pmtemp_client_connect(0, argv[1], 0, &c, err, sizeof err) != PMTEMP_ERR_ARGUMENT) {
+        fprintf(stderr, "max_age 0 was accepted\n");
+        return 4;
+    }
+    printf("REFUSED %s\n", err);
+    int32_t rc = pmtemp_client_connect(0, argv[1], 200000000u, &c, err, sizeof err);
+    if (rc != PMTEMP_OK) {
+        fprintf(stderr, "connect: %d %s\n", rc, err);
+        return 5;
+    }
+    pmtemp_reading r;
+    for (int i = 0; i < 300; i++) {
+        rc = pmtemp_client_wait_next(c, 10000000u, &r);
+        if (rc < 0) {
+            fprintf(stderr, "wait_next: %d\n", rc);
+            return 6;
+        }
+        if (rc == PMTEMP_FRESH && r.estimate.t_magnet_filtered_c == 77.0) {
+            printf("FRESH t_c=%.2f flags=%u age_ns_known=%d\n", r.estimate.t_magnet_filtered_c,
+                   r.estimate.flags, r.age_ns != PMTEMP_AGE_UNKNOWN);
+            pmtemp_client_free(c);
+            return 0;
+        }
+    }
+    fprintf(stderr, "no fresh estimate, last kind %d\n", rc);
+    pmtemp_client_free(c);
+    return 7;
+}

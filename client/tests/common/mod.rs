@@ -1,0 +1,130 @@
+//! A stand-in for the estimator daemon: publishes estimates, notifies `estimate_events`
+//! and publishes status, on services created with the settings of `pmtemp_shared::qos`,
+//! exactly as the daemon creates them.
+
+#![allow(dead_code)]
+
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+use pmtemp_client::clock::monotonic_now_ns;
+use pmtemp_shared::{DriveStatus, ServiceNames, TemperatureEstimate, flags, qos};
+use std::sync::atomic::{AtomicU32, Ordering};
+
+/// A namespace no other test (in this or a parallel test process) uses.
+pub fn unique_namespace(tag: &str) -> String {
+    static COUNTER: AtomicU32 = AtomicU32::new(0);
+    format!(
+        "pmtemp-test-{}-{}-{}",
+        tag,
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+pub struct FakeDaemon {
+    pub drive_id: u32,
+    sequence: u64,
+    estimate_pub: Publisher<ipc::Service, TemperatureEstimate, ()>,
+    notifier: Notifier<ipc::Service>,
+    status_pub: Publisher<ipc::Service, DriveStatus, ()>,
+    _estimates: publish_subscribe::PortFactory<ipc::Service, TemperatureEstimate, ()>,
+    _events: event::PortFactory<ipc::Service>,
+    _status: publish_subscribe::PortFactory<ipc::Service, DriveStatus, ()>,
+    _node: Node<ipc::Service>,
+}
+
+impl FakeDaemon {
+    pub fn start(namespace: &str, drive_id: u32) -> FakeDaemon {
+        let names = ServiceNames::new(namespace, drive_id);
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .expect("create node");
+        let estimates = node
+            .service_builder(&ServiceName::new(&names.estimates).unwrap())
+            .publish_subscribe::<TemperatureEstimate>()
+            .enable_safe_overflow(true)
+            .max_publishers(qos::ESTIMATE_MAX_PUBLISHERS)
+            .max_subscribers(qos::ESTIMATE_MAX_SUBSCRIBERS)
+            .subscriber_max_buffer_size(qos::ESTIMATE_BUFFER)
+            .history_size(qos::ESTIMATE_HISTORY)
+            .max_nodes(qos::MAX_NODES)
+            .open_or_create()
+            .expect("estimates service");
+        let events = node
+            .service_builder(&ServiceName::new(&names.estimate_events).unwrap())
+            .event()
+            .max_notifiers(qos::EVENT_MAX_NOTIFIERS)
+            .max_listeners(qos::EVENT_MAX_LISTENERS)
+            .max_nodes(qos::EVENT_MAX_NODES)
+            .open_or_create()
+            .expect("events service");
+        let status = node
+            .service_builder(&ServiceName::new(&names.status).unwrap())
+            .publish_subscribe::<DriveStatus>()
+            .enable_safe_overflow(true)
+            .max_publishers(qos::ESTIMATE_MAX_PUBLISHERS)
+            .max_subscribers(qos::ESTIMATE_MAX_SUBSCRIBERS)
+            .subscriber_max_buffer_size(qos::STATUS_BUFFER)
+            .history_size(qos::STATUS_HISTORY)
+            .max_nodes(qos::MAX_NODES)
+            .open_or_create()
+            .expect("status service");
+        FakeDaemon {
+            drive_id,
+            sequence: 0,
+            estimate_pub: estimates.publisher_builder().create().expect("publisher"),
+            notifier: events.notifier_builder().create().expect("notifier"),
+            status_pub: status
+                .publisher_builder()
+                .create()
+                .expect("status publisher"),
+            _estimates: estimates,
+            _events: events,
+            _status: status,
+            _node: node,
+        }
+    }
+
+    /// Publishes an estimate stamped now, then notifies, like the daemon.
+    pub fn publish(&mut self, t_c: f64, est_flags: u32) -> TemperatureEstimate {
+        let est = TemperatureEstimate {
+            drive_id: self.drive_id,
+            flags: est_flags,
+            sequence: self.sequence,
+            t_magnet_filtered_c: t_c,
+            t_magnet_raw_c: t_c + 0.5,
+            publish_timestamp_ns: monotonic_now_ns(),
+            ..Default::default()
+        };
+        self.sequence += 1;
+        self.publish_raw(est);
+        est
+    }
+
+    pub fn publish_valid(&mut self, t_c: f64) -> TemperatureEstimate {
+        self.publish(t_c, flags::VALID)
+    }
+
+    pub fn publish_raw(&mut self, est: TemperatureEstimate) {
+        self.estimate_pub.send_copy(est).expect("send estimate");
+        self.notifier.notify().expect("notify");
+    }
+
+    pub fn publish_status(&mut self, status: DriveStatus) {
+        self.status_pub.send_copy(status).expect("send status");
+    }
+
+    /// Delivers history to subscribers that connected since the last send.
+    pub fn update_connections(&self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.estimate_pub
+            .update_connections()
+            .expect("update connections");
+        self.status_pub
+            .update_connections()
+            .expect("update connections");
+    }
+}

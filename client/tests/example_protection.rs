@@ -1,0 +1,128 @@
+//! Runs the example protection program (`target/<profile>/examples/protection`, built by
+//! `cargo test`) against a fake daemon whose magnet heats past the trip threshold and
+//! then stops publishing.
+
+mod common;
+
+use common::{FakeDaemon, unique_namespace};
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+#[test]
+fn protection_example_derates_trips_and_goes_fail_safe() {
+    let exe = std::env::current_exe()
+        .unwrap()
+        .parent()
+        .and_then(|deps| deps.parent())
+        .unwrap()
+        .join("examples/protection");
+    assert!(
+        exe.exists(),
+        "{} missing: run `cargo test -p pmtemp-client` (which builds examples) or \
+         `cargo build -p pmtemp-client --example protection`",
+        exe.display()
+    );
+    let ns = unique_namespace("example");
+    let mut daemon = FakeDaemon::start(&ns, 0);
+    let mut child = Command::new(&exe)
+        .args(["--namespace", &ns, "--drive", "0"])
+        .args(["--warn-c", "110", "--derate-c", "120", "--trip-c", "140"])
+        .args([
+            "--hysteresis-c",
+            "2",
+            "--min-factor",
+            "0.2",
+            "--fail-safe",
+            "derate:0.5",
+        ])
+        .args(["--max-age-ms", "100", "--duration-s", "3"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        BufReader::new(stdout)
+            .lines()
+            .map_while(Result::ok)
+            .collect::<Vec<String>>()
+    });
+
+    // Heat from 100 to 150 degC in 1 s, publishing every 2 ms, then fall silent.
+    std::thread::sleep(Duration::from_millis(200));
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(1) {
+        let t_c = 100.0 + 50.0 * start.elapsed().as_secs_f64();
+        daemon.publish_valid(t_c);
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    daemon.publish_valid(150.0);
+    let status = child.wait().unwrap();
+    drop(daemon);
+    let lines = reader.join().unwrap();
+    let text = lines.join("\n");
+    assert!(status.success(), "exit {status}:\n{text}");
+
+    let transitions: Vec<&String> = lines
+        .iter()
+        .filter(|l| l.starts_with("PROTECTION "))
+        .collect();
+    let field = |line: &str, key: &str| -> String {
+        line.split(' ')
+            .find_map(|kv| kv.strip_prefix(&format!("{key}=")[..]))
+            .unwrap_or("")
+            .to_string()
+    };
+    let levels: Vec<String> = transitions.iter().map(|l| field(l, "level")).collect();
+    // A loaded machine may delay the publisher past max_age for a moment: such a
+    // FailSafe blip in the middle is correct behaviour, so only the thermal climb, the
+    // first and the last transition are pinned down.
+    let thermal: Vec<&String> = transitions
+        .iter()
+        .copied()
+        .filter(|l| field(l, "level") != "FailSafe")
+        .collect();
+    let thermal_levels: Vec<String> = thermal.iter().map(|l| field(l, "level")).collect();
+    let mut climb = thermal_levels.clone();
+    climb.dedup();
+    assert_eq!(climb, ["Normal", "Warn", "Derate", "Trip"], "{text}");
+    // The first decision is always reported, from the initial FailSafe; whether the
+    // first reading already was fresh depends on how fast the program started.
+    assert!(transitions[0].contains("from=FailSafe"), "{text}");
+    if levels[0] == "FailSafe" {
+        let first_reason = field(transitions[0], "reason");
+        assert!(
+            first_reason == "NoEstimator" || first_reason == "Stale",
+            "{text}"
+        );
+    }
+    assert!(thermal[0].contains("reason=Recovered"), "{text}");
+    let derate = thermal
+        .iter()
+        .find(|l| field(l, "level") == "Derate")
+        .unwrap();
+    assert!(
+        derate.contains("reason=Rising threshold_c=120.00"),
+        "{text}"
+    );
+    let derate_t: f64 = field(derate, "t_c").parse().unwrap();
+    assert!((120.0..130.0).contains(&derate_t), "{text}");
+    let trip = thermal
+        .iter()
+        .find(|l| field(l, "level") == "Trip")
+        .unwrap();
+    assert_eq!(field(trip, "factor"), "0.000");
+    // Silence while tripped: fail-safe, and the factor stays at the trip's 0.
+    let last = transitions.last().unwrap();
+    assert_eq!(field(last, "level"), "FailSafe", "{text}");
+    assert!(
+        last.contains("from=Trip") && last.contains("reason=Stale age_ms="),
+        "{text}"
+    );
+    assert_eq!(field(last, "factor"), "0.000");
+    let summary = lines.last().unwrap();
+    assert!(summary.starts_with("SUMMARY drive=0 "), "{text}");
+    assert_eq!(field(summary, "max_level"), "Trip");
+    let fresh: u64 = field(summary, "fresh").parse().unwrap();
+    assert!(fresh > 100, "{summary}");
+}

@@ -1,0 +1,574 @@
+//! The daemon's TOML configuration: parsing, validation and loading of each drive's
+//! tables.
+//!
+//! Unknown keys are errors (a misspelt key silently ignored would run a protection
+//! input with settings nobody chose). Every error names the key, and the file and line
+//! when the TOML parser knows it. `service/assets/pmtemp.toml` documents every key.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use pmtemp_shared::{AUX_CHANNELS, DEFAULT_NAMESPACE};
+use pmtemp_tables::{
+    CalibratedModel, ConfigError as EstimatorConfigError, Estimator, EstimatorConfig,
+    TableFileError,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::rt::RtOptions;
+
+use super::builtin;
+
+/// How the daemon waits for samples.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(tag = "strategy", rename_all = "lowercase", deny_unknown_fields)]
+pub enum WaitStrategy {
+    /// Sleep until the producer's `sample_events` notification (producer must run with
+    /// `--notify every`). Least CPU; latency of one event hop.
+    #[default]
+    Event,
+    /// Spin on the subscribers. Lowest latency, one whole core.
+    Poll,
+    /// Knows the sample period: sleeps until `wake_ahead_us` before the next sample is due,
+    /// then polls. Needs no notifications.
+    Adaptive {
+        /// Expected sample period, microseconds (50 at 20 kHz).
+        period_us: f64,
+        /// How early to wake before the sample is due, microseconds.
+        wake_ahead_us: f64,
+    },
+}
+
+fn default_namespace() -> String {
+    DEFAULT_NAMESPACE.to_string()
+}
+fn default_log_level() -> String {
+    "info".to_string()
+}
+fn default_decimation() -> u32 {
+    1
+}
+fn default_staleness_ms() -> f64 {
+    50.0
+}
+fn default_status_ms() -> f64 {
+    100.0
+}
+
+/// One `[[drives]]` entry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriveConfig {
+    /// The `drive_id` samples carry; selects the service names.
+    pub id: u32,
+    /// `"builtin"` or a path to a table file (relative paths: from the config file).
+    pub tables: String,
+    /// When set, tables calibrated for another motor are refused.
+    #[serde(default)]
+    pub motor_id: Option<String>,
+    /// Names of the sample's auxiliary slots 0.. (for logs and replays).
+    #[serde(default)]
+    pub aux_channels: Vec<String>,
+    /// Overrides the global `publish_decimation` for this drive.
+    #[serde(default)]
+    pub publish_decimation: Option<u32>,
+    /// Overrides the global `staleness_timeout_ms` for this drive.
+    #[serde(default)]
+    pub staleness_timeout_ms: Option<f64>,
+    /// Estimator settings; absent keys take the estimator's defaults.
+    #[serde(default)]
+    pub estimator: EstimatorConfig,
+}
+
+/// The whole file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    #[serde(default = "default_namespace")]
+    pub namespace: String,
+    #[serde(default = "default_log_level")]
+    pub log_level: String,
+    #[serde(default = "default_decimation")]
+    pub publish_decimation: u32,
+    #[serde(default = "default_staleness_ms")]
+    pub staleness_timeout_ms: f64,
+    #[serde(default = "default_status_ms")]
+    pub status_period_ms: f64,
+    #[serde(default)]
+    pub wait: WaitStrategy,
+    #[serde(default)]
+    pub rt: RtOptions,
+    pub drives: Vec<DriveConfig>,
+}
+
+/// A configuration error; the message names the file and key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("{path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+    #[error("{path}: drives[{index}] (id {id}): {message}")]
+    Drive {
+        path: PathBuf,
+        index: usize,
+        id: u32,
+        message: String,
+        /// The reason without file paths, for the 96-byte `DriveStatus::last_error`.
+        short: String,
+    },
+}
+
+impl ConfigError {
+    /// The error in a few words for `DriveStatus::last_error` (96 bytes): the config
+    /// file's name, the key, and the reason, without the full paths the log carries.
+    pub fn status_text(&self) -> String {
+        let file = |path: &Path| {
+            path.file_name().map_or_else(
+                || path.display().to_string(),
+                |n| n.to_string_lossy().into(),
+            )
+        };
+        match self {
+            ConfigError::Read { path, source } => format!("{}: {source}", file(path)),
+            ConfigError::Parse { path, message } | ConfigError::Invalid { path, message } => {
+                // toml's messages span several lines (position, source snippet, reason).
+                let mut lines = message.lines().map(str::trim).filter(|l| {
+                    !l.is_empty()
+                        && !l.starts_with('|')
+                        && !l.chars().next().is_some_and(|c| c.is_ascii_digit())
+                });
+                let first = lines.next().unwrap_or_default();
+                match lines.next_back() {
+                    Some(reason) => format!("{}: {first}: {reason}", file(path)),
+                    None => format!("{}: {first}", file(path)),
+                }
+            }
+            ConfigError::Drive {
+                path, index, short, ..
+            } => format!("{}: drives[{index}].{short}", file(path)),
+        }
+    }
+}
+
+impl Config {
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        config.validate().map_err(|message| ConfigError::Invalid {
+            path: path.to_path_buf(),
+            message,
+        })?;
+        Ok(config)
+    }
+
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Range and consistency checks that serde cannot express.
+    pub fn validate(&self) -> Result<(), String> {
+        let ns = &self.namespace;
+        if ns.is_empty()
+            || !ns
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.' | '/'))
+            || ns.starts_with('/')
+            || ns.ends_with('/')
+        {
+            return Err(format!(
+                "namespace = \"{ns}\": use letters, digits, '-', '_', '.', inner '/' only"
+            ));
+        }
+        super::logging::parse_filter(&self.log_level)?;
+        check_decimation("publish_decimation", self.publish_decimation)?;
+        check_ms(
+            "staleness_timeout_ms",
+            self.staleness_timeout_ms,
+            0.1,
+            600_000.0,
+        )?;
+        check_ms("status_period_ms", self.status_period_ms, 1.0, 60_000.0)?;
+        if let WaitStrategy::Adaptive {
+            period_us,
+            wake_ahead_us,
+        } = self.wait
+        {
+            if !(period_us.is_finite() && period_us >= 1.0) {
+                return Err(format!("wait.period_us = {period_us}: must be at least 1"));
+            }
+            if !(wake_ahead_us.is_finite() && (0.0..period_us).contains(&wake_ahead_us)) {
+                return Err(format!(
+                    "wait.wake_ahead_us = {wake_ahead_us}: must be at least 0 and below \
+                     wait.period_us ({period_us})"
+                ));
+            }
+        }
+        self.rt.validate()?;
+        if self.drives.is_empty() {
+            return Err("drives: configure at least one [[drives]] entry".into());
+        }
+        let mut ids = BTreeSet::new();
+        for (i, d) in self.drives.iter().enumerate() {
+            let key = |k: &str| format!("drives[{i}].{k}");
+            if !ids.insert(d.id) {
+                return Err(format!("{}: drive id {} appears twice", key("id"), d.id));
+            }
+            if d.tables.trim().is_empty() {
+                return Err(format!(
+                    "{}: give \"builtin\" or a table file path",
+                    key("tables")
+                ));
+            }
+            if d.aux_channels.len() > AUX_CHANNELS {
+                return Err(format!(
+                    "{}: {} names, the sample has {AUX_CHANNELS} auxiliary slots",
+                    key("aux_channels"),
+                    d.aux_channels.len()
+                ));
+            }
+            if let Some(n) = d.publish_decimation {
+                check_decimation(&key("publish_decimation"), n)?;
+            }
+            if let Some(ms) = d.staleness_timeout_ms {
+                check_ms(&key("staleness_timeout_ms"), ms, 0.1, 600_000.0)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+fn check_decimation(key: &str, n: u32) -> Result<(), String> {
+    if n == 0 {
+        return Err(format!(
+            "{key} = 0: must be at least 1 (1 publishes every estimate)"
+        ));
+    }
+    Ok(())
+}
+
+fn check_ms(key: &str, v: f64, min: f64, max: f64) -> Result<(), String> {
+    if !(v.is_finite() && (min..=max).contains(&v)) {
+        return Err(format!("{key} = {v}: must be between {min} and {max}"));
+    }
+    Ok(())
+}
+
+/// A drive whose tables are loaded and whose estimator is built.
+pub struct LoadedDrive {
+    pub config: DriveConfig,
+    pub estimator: Estimator,
+    /// `builtin` or the resolved table file path.
+    pub table_label: String,
+    pub motor_id: String,
+    pub decimation: u32,
+    pub staleness_timeout_ms: f64,
+}
+
+impl std::fmt::Debug for LoadedDrive {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LoadedDrive")
+            .field("id", &self.config.id)
+            .field("tables", &self.table_label)
+            .field("motor_id", &self.motor_id)
+            .finish()
+    }
+}
+
+/// Resolves a drive's `tables` value against the directory of the config file.
+pub fn table_path(config_path: &Path, tables: &str) -> PathBuf {
+    let p = Path::new(tables);
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        config_path
+            .parent()
+            .unwrap_or_else(|| Path::new("."))
+            .join(p)
+    }
+}
+
+/// A table file error without the file's path (the status text has no room for it).
+fn table_reason(e: &TableFileError) -> String {
+    match e {
+        // The OS error alone ("No such file or directory") says nothing without the
+        // action.
+        TableFileError::Read { source, .. } => format!("cannot read the file: {source}"),
+        other => other.kind().to_string(),
+    }
+}
+
+/// Loads every drive's tables and builds its estimator; all or nothing, so that a bad
+/// reload can be refused as a whole.
+pub fn load_drives(config: &Config, config_path: &Path) -> Result<Vec<LoadedDrive>, ConfigError> {
+    let mut out = Vec::with_capacity(config.drives.len());
+    for (index, d) in config.drives.iter().enumerate() {
+        let fail = |message: String, short: String| ConfigError::Drive {
+            path: config_path.to_path_buf(),
+            index,
+            id: d.id,
+            message,
+            short,
+        };
+        let (model, table_label) = if d.tables == "builtin" {
+            (
+                builtin::model().map_err(|e| {
+                    fail(
+                        format!("built-in tables: {e}"),
+                        format!("tables: built-in: {e}"),
+                    )
+                })?,
+                "builtin".to_string(),
+            )
+        } else {
+            let path = table_path(config_path, &d.tables);
+            let model = CalibratedModel::load(&path).map_err(|e| {
+                fail(
+                    format!("tables = \"{}\": {e}", d.tables),
+                    format!("tables: {}", table_reason(&e)),
+                )
+            })?;
+            (model, path.display().to_string())
+        };
+        let motor_id = model.motor_id.clone();
+        if let Some(expected) = &d.motor_id
+            && model.check_motor(expected).is_err()
+        {
+            return Err(fail(
+                format!(
+                    "motor_id: the tables {table_label} are calibrated for motor `{motor_id}`, \
+                     the configuration expects `{expected}`; use the right table file or fix \
+                     motor_id"
+                ),
+                format!("motor_id: tables are for motor `{motor_id}`, expected `{expected}`"),
+            ));
+        }
+        // The model's extension terms (pmtemp diagnose) find their auxiliary channels
+        // by name in this drive's aux_channels.
+        let estimator = Estimator::with_aux_channels(model, d.estimator.clone(), &d.aux_channels)
+            .map_err(|e| {
+            // Name the key as it is written in the file.
+            let text = match &e {
+                EstimatorConfigError::Setting {
+                    field,
+                    value,
+                    reason,
+                } => format!("estimator.{field} = {value}: {reason}"),
+                other => format!("estimator: {other}"),
+            };
+            fail(text.clone(), text)
+        })?;
+        out.push(LoadedDrive {
+            config: d.clone(),
+            estimator,
+            table_label,
+            motor_id,
+            decimation: d.publish_decimation.unwrap_or(config.publish_decimation),
+            staleness_timeout_ms: d
+                .staleness_timeout_ms
+                .unwrap_or(config.staleness_timeout_ms),
+        });
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Config, ConfigError> {
+        Config::from_toml_str(text, Path::new("/etc/pmtemp/pmtemp.toml"))
+    }
+
+    const MINIMAL: &str = r#"
+[[drives]]
+id = 0
+tables = "builtin"
+"#;
+
+    #[test]
+    fn minimal_config_takes_documented_defaults() {
+        let c = parse(MINIMAL).unwrap();
+        assert_eq!(c.namespace, "pmtemp");
+        assert_eq!(c.publish_decimation, 1);
+        assert_eq!(c.staleness_timeout_ms, 50.0);
+        assert_eq!(c.status_period_ms, 100.0);
+        assert_eq!(c.wait, WaitStrategy::Event);
+        assert!(c.rt.is_empty());
+    }
+
+    #[test]
+    fn unknown_keys_are_errors_that_name_the_key() {
+        let e = parse(&format!("namspace = \"x\"\n{MINIMAL}"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("namspace"), "{e}");
+        assert!(e.contains("pmtemp.toml"), "{e}");
+        let e = parse(&format!("{MINIMAL}colour = 1\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("colour"), "{e}");
+        let e = parse(&format!("[rt]\nlock_mem = true\n{MINIMAL}"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("lock_mem"), "{e}");
+    }
+
+    #[test]
+    fn wait_strategies_parse() {
+        let c = parse(&format!(
+            "wait = {{ strategy = \"adaptive\", period_us = 50, wake_ahead_us = 10 }}\n{MINIMAL}"
+        ))
+        .unwrap();
+        assert_eq!(
+            c.wait,
+            WaitStrategy::Adaptive {
+                period_us: 50.0,
+                wake_ahead_us: 10.0
+            }
+        );
+        let c = parse(&format!("wait = {{ strategy = \"poll\" }}\n{MINIMAL}")).unwrap();
+        assert_eq!(c.wait, WaitStrategy::Poll);
+        let e = parse(&format!(
+            "wait = {{ strategy = \"adaptive\", period_us = 50, wake_ahead_us = 60 }}\n{MINIMAL}"
+        ))
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("wait.wake_ahead_us"), "{e}");
+        let e = parse(&format!("wait = {{ strategy = \"sleepy\" }}\n{MINIMAL}"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("sleepy"), "{e}");
+    }
+
+    #[test]
+    fn validation_errors_name_the_key() {
+        let cases = [
+            ("publish_decimation = 0\n", "publish_decimation"),
+            ("staleness_timeout_ms = -1\n", "staleness_timeout_ms"),
+            ("status_period_ms = 0\n", "status_period_ms"),
+            ("namespace = \"a b\"\n", "namespace"),
+            ("log_level = \"pmtemp=loud\"\n", "log_level"),
+            (
+                "rt = { sched_fifo_priority = 120 }\n",
+                "rt.sched_fifo_priority",
+            ),
+        ];
+        for (prefix, key) in cases {
+            let e = parse(&format!("{prefix}{MINIMAL}"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "`{prefix}` gave `{e}`");
+        }
+        let e = parse(&format!("{MINIMAL}{MINIMAL}"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("drives[1].id"), "{e}");
+        let e = parse("namespace = \"x\"\n").unwrap_err().to_string();
+        assert!(e.contains("drives"), "{e}");
+        let e = parse(&format!(
+            "{MINIMAL}aux_channels = [\"a\", \"b\", \"c\", \"d\", \"e\"]\n"
+        ))
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("drives[0].aux_channels"), "{e}");
+    }
+
+    #[test]
+    fn relative_table_paths_are_relative_to_the_config_file() {
+        assert_eq!(
+            table_path(Path::new("/etc/pmtemp/pmtemp.toml"), "m.bin"),
+            PathBuf::from("/etc/pmtemp/m.bin")
+        );
+        assert_eq!(
+            table_path(Path::new("/etc/pmtemp/pmtemp.toml"), "/var/x.bin"),
+            PathBuf::from("/var/x.bin")
+        );
+    }
+
+    #[test]
+    fn builtin_tables_load_and_a_wrong_motor_is_refused() {
+        let path = Path::new("/etc/pmtemp/pmtemp.toml");
+        let c = parse(MINIMAL).unwrap();
+        let drives = load_drives(&c, path).unwrap();
+        assert_eq!(drives[0].table_label, "builtin");
+        let c = parse(&format!("{MINIMAL}motor_id = \"some-other-motor\"\n")).unwrap();
+        let e = load_drives(&c, path).unwrap_err().to_string();
+        assert!(e.contains("drives[0]") && e.contains("motor_id"), "{e}");
+        let c = parse("[[drives]]\nid = 3\ntables = \"missing.bin\"\n").unwrap();
+        let e = load_drives(&c, path).unwrap_err().to_string();
+        assert!(e.contains("missing.bin") && e.contains("id 3"), "{e}");
+    }
+
+    #[test]
+    fn estimator_errors_name_the_dotted_key() {
+        let path = Path::new("/etc/pmtemp/pmtemp.toml");
+        let c = parse(&format!(
+            "{MINIMAL}[drives.estimator]\nsettle_time_s = -1\n"
+        ))
+        .unwrap();
+        let e = load_drives(&c, path).unwrap_err();
+        let text = e.to_string();
+        assert!(
+            text.contains("drives[0]") && text.contains("estimator.settle_time_s = -1"),
+            "{text}"
+        );
+        assert!(
+            e.status_text()
+                .starts_with("pmtemp.toml: drives[0].estimator.settle_time_s = -1"),
+            "{}",
+            e.status_text()
+        );
+        let e = parse(&format!("{MINIMAL}[drives.estimator]\nsettle_time = 1\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("settle_time"), "{e}");
+    }
+
+    #[test]
+    fn status_text_keeps_key_and_reason_without_paths() {
+        let long = Path::new("/srv/some/very/long/installation/directory/pmtemp.toml");
+        let c = parse("[[drives]]\nid = 3\ntables = \"missing.bin\"\n").unwrap();
+        let e = load_drives(&c, long).unwrap_err();
+        let t = e.status_text();
+        assert!(
+            t.starts_with("pmtemp.toml: drives[0].tables: cannot read the file"),
+            "{t}"
+        );
+        assert!(!t.contains("/srv"), "{t}");
+        assert!(e.to_string().contains("/srv/some/very/long"), "{e}");
+
+        let e = Config::from_toml_str("namespace = \"x\"\nthis is not toml\n", long).unwrap_err();
+        let t = e.status_text();
+        assert!(
+            t.starts_with("pmtemp.toml: TOML parse error at line 2"),
+            "{t}"
+        );
+        assert!(!t.contains('\n'), "{t}");
+
+        let c = parse(&format!("{MINIMAL}motor_id = \"other-motor\"\n")).unwrap();
+        let t = load_drives(&c, long).unwrap_err().status_text();
+        assert!(
+            t.contains("drives[0].motor_id") && t.contains("other-motor"),
+            "{t}"
+        );
+    }
+
+    #[test]
+    fn shipped_example_config_is_valid() {
+        let text = include_str!("../../assets/pmtemp.toml");
+        let c = parse(text).unwrap();
+        assert!(!c.drives.is_empty());
+    }
+}

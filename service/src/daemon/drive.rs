@@ -1,0 +1,602 @@
+//! The per-drive pipeline of the daemon: sequence tracking, staleness, counters, the
+//! estimator and decimation. No IPC here: the runtime feeds samples in and publishes what
+//! comes out, so the whole state machine is unit-tested without shared memory.
+//!
+//! Rules (documented for operators in the example configuration):
+//! - Sequence numbers increase by one per sample. A jump forward counts the missing ones as
+//!   lost. A repeat or a step backwards is out of order: the sample is not given to the
+//!   estimator, and its estimate is the held value flagged `OUT_OF_ORDER`, never `VALID`.
+//!   Sequence 0 after a higher one is a restarted producer: the estimator is reset and
+//!   counting starts again (nothing counted as lost).
+//! - A sample whose `timestamp_ns` is older than the staleness timeout on arrival counts
+//!   as late (it is still estimated; its estimate carries its own timestamp).
+//! - Estimates flagged `BAD_INPUT` or `OUT_OF_ORDER` count as invalid samples.
+//! - No sample within the staleness timeout: the drive becomes `Stale`, and an estimate
+//!   holding the last value, flagged `STALE_INPUT` and not `VALID`, is published at once
+//!   and then once per status period, so that waiting clients wake up and fail safe. The
+//!   first sample afterwards resets the estimator (its filter holds pre-stall history) and
+//!   the drive is `Running` again.
+//! - With decimation N, the estimates of samples whose sequence is a multiple of N are
+//!   published (so a restarted stream, which begins at 0, keeps the same phase); the
+//!   estimator still runs on every sample.
+
+use pmtemp_shared::{DriveState, DriveStatus, InverterSample, TemperatureEstimate, flags};
+
+/// What the pipeline needs from an estimator; `pmtemp_tables::Estimator` in the daemon,
+/// a fake in unit tests.
+pub trait SampleEstimator {
+    /// Estimate for one sample; fills everything but `sequence` and
+    /// `publish_timestamp_ns`.
+    fn step(&mut self, sample: &InverterSample) -> TemperatureEstimate;
+    /// Forget all history (filter state, previous sample).
+    fn reset(&mut self);
+}
+
+impl SampleEstimator for pmtemp_tables::Estimator {
+    fn step(&mut self, sample: &InverterSample) -> TemperatureEstimate {
+        pmtemp_tables::Estimator::step(self, sample)
+    }
+
+    fn reset(&mut self) {
+        pmtemp_tables::Estimator::reset(self)
+    }
+}
+
+/// Timing settings of one drive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DriveSettings {
+    /// Publish every Nth estimate (N ≥ 1).
+    pub decimation: u32,
+    pub staleness_timeout_ns: u64,
+    /// Stale estimates are repeated at this period.
+    pub status_period_ns: u64,
+}
+
+/// Counters reported in `DriveStatus`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Counters {
+    pub samples_in: u64,
+    pub samples_lost: u64,
+    pub samples_invalid: u64,
+    pub samples_late: u64,
+    pub out_of_order: u64,
+    pub estimates_out: u64,
+    pub stale_events: u64,
+    pub streams: u64,
+}
+
+#[derive(Debug)]
+pub struct DrivePipeline<E> {
+    drive_id: u32,
+    estimator: E,
+    settings: DriveSettings,
+    state: DriveState,
+    counters: Counters,
+    last_sequence: Option<u64>,
+    /// Arrival time of the newest sample (daemon clock).
+    last_arrival_ns: Option<u64>,
+    /// Producer timestamp of the newest sample.
+    last_sample_timestamp_ns: Option<u64>,
+    last_estimate: Option<TemperatureEstimate>,
+    next_estimate_sequence: u64,
+    started_ns: u64,
+    last_stale_publish_ns: u64,
+    gap_events: u64,
+    last_error: String,
+    table_label: String,
+}
+
+impl<E: SampleEstimator> DrivePipeline<E> {
+    pub fn new(drive_id: u32, estimator: E, settings: DriveSettings, now_ns: u64) -> Self {
+        Self {
+            drive_id,
+            estimator,
+            settings: DriveSettings {
+                decimation: settings.decimation.max(1),
+                ..settings
+            },
+            state: DriveState::Waiting,
+            counters: Counters::default(),
+            last_sequence: None,
+            last_arrival_ns: None,
+            last_sample_timestamp_ns: None,
+            last_estimate: None,
+            next_estimate_sequence: 0,
+            started_ns: now_ns,
+            last_stale_publish_ns: 0,
+            gap_events: 0,
+            last_error: String::new(),
+            table_label: String::new(),
+        }
+    }
+
+    pub fn drive_id(&self) -> u32 {
+        self.drive_id
+    }
+
+    pub fn state(&self) -> DriveState {
+        self.state
+    }
+
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    pub fn settings(&self) -> &DriveSettings {
+        &self.settings
+    }
+
+    pub fn last_estimate(&self) -> Option<&TemperatureEstimate> {
+        self.last_estimate.as_ref()
+    }
+
+    pub fn last_sample_timestamp_ns(&self) -> Option<u64> {
+        self.last_sample_timestamp_ns
+    }
+
+    pub fn set_last_error(&mut self, text: impl Into<String>) {
+        self.last_error = text.into();
+    }
+
+    pub fn last_error(&self) -> &str {
+        &self.last_error
+    }
+
+    /// Describes the tables in use (for logs; status carries the index).
+    pub fn set_table_label(&mut self, label: impl Into<String>) {
+        self.table_label = label.into();
+    }
+
+    pub fn table_label(&self) -> &str {
+        &self.table_label
+    }
+
+    /// Swaps in a new estimator and settings (configuration reload). Counters and
+    /// sequence tracking carry on, so a reload is not mistaken for lost samples.
+    pub fn replace(&mut self, estimator: E, settings: DriveSettings) {
+        self.estimator = estimator;
+        self.settings = DriveSettings {
+            decimation: settings.decimation.max(1),
+            ..settings
+        };
+    }
+
+    fn next_sequence(&mut self) -> u64 {
+        let s = self.next_estimate_sequence;
+        self.next_estimate_sequence += 1;
+        s
+    }
+
+    /// Handles one received sample; returns the estimate to publish, if any (the runtime
+    /// sets `publish_timestamp_ns` just before sending).
+    pub fn on_sample(
+        &mut self,
+        sample: &InverterSample,
+        now_ns: u64,
+    ) -> Option<TemperatureEstimate> {
+        self.counters.samples_in += 1;
+        self.last_arrival_ns = Some(now_ns);
+        self.last_sample_timestamp_ns = Some(sample.timestamp_ns);
+        match self.state {
+            DriveState::Waiting => {
+                tracing::info!(
+                    "drive {}: first sample (sequence {}), running",
+                    self.drive_id,
+                    sample.sequence
+                );
+                self.counters.streams += 1;
+            }
+            DriveState::Stale => {
+                tracing::info!(
+                    "drive {}: samples resumed (sequence {}), estimator reset",
+                    self.drive_id,
+                    sample.sequence
+                );
+                self.estimator.reset();
+            }
+            DriveState::Running => {}
+        }
+        self.state = DriveState::Running;
+
+        if now_ns.saturating_sub(sample.timestamp_ns) > self.settings.staleness_timeout_ns {
+            self.counters.samples_late += 1;
+        }
+
+        match self.last_sequence {
+            Some(last) if sample.sequence == 0 && last > 0 => {
+                tracing::info!(
+                    "drive {}: sequence restarted at 0 after {last}: new producer stream, \
+                     estimator reset",
+                    self.drive_id
+                );
+                self.estimator.reset();
+                self.counters.streams += 1;
+            }
+            Some(last) if sample.sequence <= last => {
+                self.counters.out_of_order += 1;
+                self.counters.samples_invalid += 1;
+                if self.counters.out_of_order == 1
+                    || self.counters.out_of_order.is_multiple_of(10_000)
+                {
+                    tracing::warn!(
+                        "drive {}: sample sequence {} after {last} (repeated or backwards; \
+                         {} so far): not estimated",
+                        self.drive_id,
+                        sample.sequence,
+                        self.counters.out_of_order
+                    );
+                }
+                let mut held = self.held_estimate(sample);
+                held.flags = (held.flags & !flags::VALID) | flags::OUT_OF_ORDER;
+                return self.decimate(held, sample.sequence);
+            }
+            Some(last) => {
+                let lost = sample.sequence - last - 1;
+                if lost > 0 {
+                    self.counters.samples_lost += lost;
+                    self.gap_events += 1;
+                    if self.gap_events <= 10 || self.gap_events.is_multiple_of(1000) {
+                        tracing::warn!(
+                            "drive {}: {lost} sample(s) lost before sequence {} ({} in total, \
+                             {} gaps)",
+                            self.drive_id,
+                            sample.sequence,
+                            self.counters.samples_lost,
+                            self.gap_events
+                        );
+                    }
+                }
+            }
+            None => {}
+        }
+        self.last_sequence = Some(sample.sequence);
+
+        let mut estimate = self.estimator.step(sample);
+        estimate.drive_id = self.drive_id;
+        estimate.sample_sequence = sample.sequence;
+        estimate.sample_timestamp_ns = sample.timestamp_ns;
+        if estimate.flags & (flags::BAD_INPUT | flags::OUT_OF_ORDER) != 0 {
+            self.counters.samples_invalid += 1;
+            // A sample flagged by the estimator can never be a valid temperature.
+            estimate.flags &= !flags::VALID;
+        }
+        self.last_estimate = Some(estimate);
+        self.decimate(estimate, sample.sequence)
+    }
+
+    /// The last estimate, re-addressed to `sample`, or an empty invalid one.
+    fn held_estimate(&self, sample: &InverterSample) -> TemperatureEstimate {
+        let mut held = self.last_estimate.unwrap_or(TemperatureEstimate {
+            t_magnet_filtered_c: f64::NAN,
+            t_magnet_raw_c: f64::NAN,
+            uncertainty_c: f64::INFINITY,
+            ..Default::default()
+        });
+        held.drive_id = self.drive_id;
+        held.sample_sequence = sample.sequence;
+        held.sample_timestamp_ns = sample.timestamp_ns;
+        held
+    }
+
+    fn decimate(
+        &mut self,
+        mut estimate: TemperatureEstimate,
+        sample_sequence: u64,
+    ) -> Option<TemperatureEstimate> {
+        if !sample_sequence.is_multiple_of(u64::from(self.settings.decimation)) {
+            return None;
+        }
+        estimate.sequence = self.next_sequence();
+        self.counters.estimates_out += 1;
+        Some(estimate)
+    }
+
+    /// When the drive turns stale if no sample arrives before.
+    pub fn stale_deadline_ns(&self) -> Option<u64> {
+        match self.state {
+            DriveState::Running => self
+                .last_arrival_ns
+                .map(|t| t + self.settings.staleness_timeout_ns),
+            _ => None,
+        }
+    }
+
+    /// Time-driven checks; returns a stale estimate to publish when the drive has just
+    /// turned stale, or once per status period while it stays stale.
+    pub fn on_tick(&mut self, now_ns: u64) -> Option<TemperatureEstimate> {
+        match self.state {
+            DriveState::Running => {
+                let deadline = self.stale_deadline_ns()?;
+                if now_ns < deadline {
+                    return None;
+                }
+                self.state = DriveState::Stale;
+                self.counters.stale_events += 1;
+                let age_ms = now_ns.saturating_sub(self.last_arrival_ns.unwrap_or(0)) as f64 / 1e6;
+                tracing::warn!(
+                    "drive {}: no sample for {age_ms:.1} ms (timeout {:.1} ms): stale",
+                    self.drive_id,
+                    self.settings.staleness_timeout_ns as f64 / 1e6
+                );
+                self.last_stale_publish_ns = now_ns;
+                Some(self.stale_estimate())
+            }
+            DriveState::Stale => {
+                if now_ns.saturating_sub(self.last_stale_publish_ns)
+                    < self.settings.status_period_ns
+                {
+                    return None;
+                }
+                self.last_stale_publish_ns = now_ns;
+                Some(self.stale_estimate())
+            }
+            DriveState::Waiting => None,
+        }
+    }
+
+    fn stale_estimate(&mut self) -> TemperatureEstimate {
+        let mut e = self.last_estimate.unwrap_or(TemperatureEstimate {
+            drive_id: self.drive_id,
+            t_magnet_filtered_c: f64::NAN,
+            t_magnet_raw_c: f64::NAN,
+            uncertainty_c: f64::INFINITY,
+            ..Default::default()
+        });
+        e.flags = (e.flags & !flags::VALID) | flags::STALE_INPUT;
+        e.sequence = self.next_sequence();
+        self.counters.estimates_out += 1;
+        e
+    }
+
+    /// The daemon is stopping: the drive is reported stale (its input is no longer
+    /// watched) and, if anything was ever published, a last stale estimate is returned so
+    /// that clients fail safe at once instead of after their own age limit.
+    pub fn on_shutdown(&mut self) -> Option<TemperatureEstimate> {
+        self.state = DriveState::Stale;
+        self.last_error = "daemon stopped".into();
+        self.last_estimate?;
+        Some(self.stale_estimate())
+    }
+
+    /// The status message for `now_ns` (the runtime publishes it).
+    pub fn status(&self, now_ns: u64) -> DriveStatus {
+        let mut s = DriveStatus {
+            drive_id: self.drive_id,
+            state: self.state as u8,
+            table_in_use: self.last_estimate.map_or(0, |e| e.table_in_use),
+            publish_timestamp_ns: now_ns,
+            uptime_ns: now_ns.saturating_sub(self.started_ns),
+            samples_in: self.counters.samples_in,
+            samples_lost: self.counters.samples_lost,
+            samples_invalid: self.counters.samples_invalid,
+            samples_late: self.counters.samples_late,
+            estimates_out: self.counters.estimates_out,
+            last_sample_age_ns: self
+                .last_arrival_ns
+                .map_or(u64::MAX, |t| now_ns.saturating_sub(t)),
+            ..Default::default()
+        };
+        s.set_last_error(&self.last_error);
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Echoes vq as the temperature; flags NaN input as bad; counts resets.
+    #[derive(Default)]
+    struct Fake {
+        resets: u32,
+        steps: u32,
+    }
+
+    impl SampleEstimator for Fake {
+        fn step(&mut self, s: &InverterSample) -> TemperatureEstimate {
+            self.steps += 1;
+            let bad = !s.vq_ref_v.is_finite();
+            TemperatureEstimate {
+                flags: if bad { flags::BAD_INPUT } else { flags::VALID },
+                t_magnet_filtered_c: s.vq_ref_v,
+                t_magnet_raw_c: s.vq_ref_v,
+                table_in_use: 1,
+                ..Default::default()
+            }
+        }
+        fn reset(&mut self) {
+            self.resets += 1;
+        }
+    }
+
+    const MS: u64 = 1_000_000;
+
+    fn pipeline(decimation: u32) -> DrivePipeline<Fake> {
+        DrivePipeline::new(
+            7,
+            Fake::default(),
+            DriveSettings {
+                decimation,
+                staleness_timeout_ns: 50 * MS,
+                status_period_ns: 100 * MS,
+            },
+            0,
+        )
+    }
+
+    fn sample(seq: u64, t_ns: u64, vq: f64) -> InverterSample {
+        InverterSample {
+            drive_id: 7,
+            sequence: seq,
+            timestamp_ns: t_ns,
+            vq_ref_v: vq,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn every_sample_is_estimated_and_published() {
+        let mut p = pipeline(1);
+        for k in 0..100u64 {
+            let e = p
+                .on_sample(&sample(k, k * 50_000, k as f64), k * 50_000)
+                .unwrap();
+            assert_eq!(e.sample_sequence, k);
+            assert_eq!(e.sequence, k);
+            assert_eq!(e.drive_id, 7);
+            assert!(e.is_valid());
+            assert_eq!(e.t_magnet_filtered_c, k as f64);
+        }
+        let c = p.counters();
+        assert_eq!(
+            (c.samples_in, c.samples_lost, c.estimates_out),
+            (100, 0, 100)
+        );
+        assert_eq!(p.state(), DriveState::Running);
+    }
+
+    #[test]
+    fn decimation_publishes_every_nth_but_estimates_all() {
+        let mut p = pipeline(4);
+        let published: Vec<u64> = (0..10)
+            .filter_map(|k| p.on_sample(&sample(k, 0, 1.0), 0))
+            .map(|e| e.sample_sequence)
+            .collect();
+        assert_eq!(published, vec![0, 4, 8]);
+        assert_eq!(p.estimator.steps, 10);
+        assert_eq!(p.counters().estimates_out, 3);
+    }
+
+    #[test]
+    fn decimation_keeps_its_phase_across_a_stall_and_a_restart() {
+        let mut p = pipeline(5);
+        let mut published = Vec::new();
+        for k in 0..7 {
+            published.extend(
+                p.on_sample(&sample(k, 0, 1.0), 0)
+                    .map(|e| e.sample_sequence),
+            );
+        }
+        assert!(p.on_tick(100 * MS).is_some(), "stale");
+        for k in 7..12 {
+            published.extend(
+                p.on_sample(&sample(k, 0, 1.0), 200 * MS)
+                    .map(|e| e.sample_sequence),
+            );
+        }
+        for k in 0..3 {
+            published.extend(
+                p.on_sample(&sample(k, 0, 1.0), 200 * MS)
+                    .map(|e| e.sample_sequence),
+            );
+        }
+        assert_eq!(published, vec![0, 5, 10, 0]);
+    }
+
+    #[test]
+    fn gaps_count_as_lost_and_repeats_are_never_valid() {
+        let mut p = pipeline(1);
+        p.on_sample(&sample(0, 0, 1.0), 0);
+        p.on_sample(&sample(1, 0, 1.0), 0);
+        p.on_sample(&sample(5, 0, 2.0), 0);
+        assert_eq!(p.counters().samples_lost, 3);
+        let e = p.on_sample(&sample(5, 0, 99.0), 0).unwrap();
+        assert!(!e.is_valid());
+        assert_ne!(e.flags & flags::OUT_OF_ORDER, 0);
+        // The repeat was not given to the estimator: the value is the held one.
+        assert_eq!(e.t_magnet_filtered_c, 2.0);
+        let e = p.on_sample(&sample(3, 0, 99.0), 0).unwrap();
+        assert!(!e.is_valid());
+        assert_eq!(p.counters().out_of_order, 2);
+        assert_eq!(p.counters().samples_invalid, 2);
+        assert_eq!(p.estimator.steps, 3);
+        // The stream continues normally after the disorder.
+        assert!(p.on_sample(&sample(6, 0, 3.0), 0).unwrap().is_valid());
+        assert_eq!(p.counters().samples_lost, 3);
+    }
+
+    #[test]
+    fn bad_input_counts_invalid_and_is_not_valid() {
+        let mut p = pipeline(1);
+        let e = p.on_sample(&sample(0, 0, f64::NAN), 0).unwrap();
+        assert!(!e.is_valid());
+        assert_eq!(p.counters().samples_invalid, 1);
+    }
+
+    #[test]
+    fn stale_after_timeout_then_resumes_with_reset() {
+        let mut p = pipeline(1);
+        p.on_sample(&sample(0, 0, 80.0), 0);
+        assert_eq!(p.stale_deadline_ns(), Some(50 * MS));
+        assert!(p.on_tick(49 * MS).is_none());
+        let e = p.on_tick(50 * MS).expect("stale estimate");
+        assert_eq!(p.state(), DriveState::Stale);
+        assert!(!e.is_valid());
+        assert_ne!(e.flags & flags::STALE_INPUT, 0);
+        assert_eq!(e.t_magnet_filtered_c, 80.0);
+        // Repeated once per status period while stale.
+        assert!(p.on_tick(100 * MS).is_none());
+        let again = p.on_tick(150 * MS).expect("repeated stale estimate");
+        assert!(again.sequence > e.sequence);
+        let status = p.status(150 * MS);
+        assert_eq!(status.drive_state(), DriveState::Stale);
+        assert_eq!(status.last_sample_age_ns, 150 * MS);
+        // Samples come back: running again, estimator reset, no loss counted.
+        let e = p.on_sample(&sample(1, 200 * MS, 81.0), 200 * MS).unwrap();
+        assert!(e.is_valid());
+        assert_eq!(p.state(), DriveState::Running);
+        assert_eq!(p.estimator.resets, 1);
+        assert_eq!(p.counters().samples_lost, 0);
+        assert_eq!(p.counters().stale_events, 1);
+    }
+
+    #[test]
+    fn restarted_producer_is_a_new_stream_not_a_disorder() {
+        let mut p = pipeline(1);
+        for k in 0..10 {
+            p.on_sample(&sample(k, 0, 1.0), 0);
+        }
+        let e = p.on_sample(&sample(0, 0, 1.0), 0).unwrap();
+        assert!(e.is_valid());
+        assert_eq!(p.counters().out_of_order, 0);
+        assert_eq!(p.counters().streams, 2);
+        assert_eq!(p.estimator.resets, 1);
+    }
+
+    #[test]
+    fn late_samples_are_counted() {
+        let mut p = pipeline(1);
+        p.on_sample(&sample(0, 0, 1.0), 60 * MS);
+        p.on_sample(&sample(1, 59 * MS, 1.0), 60 * MS);
+        assert_eq!(p.counters().samples_late, 1);
+    }
+
+    #[test]
+    fn waiting_drive_publishes_nothing_and_reports_waiting() {
+        let mut p = pipeline(1);
+        assert!(p.on_tick(10_000 * MS).is_none());
+        let s = p.status(10 * MS);
+        assert_eq!(s.drive_state(), DriveState::Waiting);
+        assert_eq!(s.last_sample_age_ns, u64::MAX);
+        assert_eq!(s.uptime_ns, 10 * MS);
+    }
+
+    #[test]
+    fn reload_keeps_counting_without_false_loss() {
+        let mut p = pipeline(1);
+        p.on_sample(&sample(0, 0, 1.0), 0);
+        p.replace(
+            Fake::default(),
+            DriveSettings {
+                decimation: 2,
+                staleness_timeout_ns: 50 * MS,
+                status_period_ns: 100 * MS,
+            },
+        );
+        assert!(p.on_sample(&sample(1, 0, 1.0), 0).is_none());
+        assert!(p.on_sample(&sample(2, 0, 1.0), 0).is_some());
+        assert_eq!(p.counters().samples_lost, 0);
+        p.set_last_error("reload failed: x");
+        assert_eq!(p.status(0).last_error(), "reload failed: x");
+    }
+}

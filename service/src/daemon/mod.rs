@@ -1,0 +1,673 @@
+//! The estimator daemon (`pmtemp serve`): one process serving one or more drives.
+//!
+//! Per drive it subscribes to the samples, runs the drive's [`drive::DrivePipeline`]
+//! (sequence checks, staleness, estimator, decimation), publishes the estimates and
+//! notifies `estimate_events`, and publishes a `DriveStatus` every status period. The
+//! runtime is one thread: each wake-up drains every subscriber completely (bounded per
+//! pass, so housekeeping still runs under overload), then does the time-driven work
+//! (staleness, status), then waits according to the configured [`config::WaitStrategy`].
+//!
+//! With [`Transport::Uds`] (`pmtemp serve --transport uds`, the load test's baseline) the
+//! samples arrive on, and the estimates leave through, Unix domain sockets the daemon
+//! binds ([`crate::transport::uds`]); the event strategy then waits in `ppoll` on them.
+//! Everything else (pipeline, status on iceoryx2, wait strategies) is the same code.
+//!
+//! Signals: SIGINT/SIGTERM end the loop, every port and the node are dropped, which
+//! removes this daemon's iceoryx2 resources. SIGHUP re-reads the configuration and the
+//! tables; if anything in them is wrong the running ones stay and the error is logged
+//! and reported in every drive's `last_error`. At start, resources left by dead nodes are
+//! removed (only nodes iceoryx2 verified dead).
+
+pub mod builtin;
+pub mod config;
+pub mod drive;
+pub mod logging;
+pub mod wait;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
+use pmtemp_shared::{ServiceNames, TemperatureEstimate};
+
+use crate::ipc::{self, Svc, now_ns};
+use crate::transport::{Transport, uds};
+use config::{Config, LoadedDrive, WaitStrategy};
+use drive::{DrivePipeline, DriveSettings};
+
+/// Flags set by the signal handlers.
+#[derive(Debug, Clone)]
+pub struct Signals {
+    pub stop: Arc<AtomicBool>,
+    pub reload: Arc<AtomicBool>,
+}
+
+impl Signals {
+    /// SIGINT and SIGTERM set `stop`, SIGHUP sets `reload`.
+    pub fn install() -> Result<Self> {
+        use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+        let s = Self {
+            stop: Arc::new(AtomicBool::new(false)),
+            reload: Arc::new(AtomicBool::new(false)),
+        };
+        for sig in [SIGINT, SIGTERM] {
+            signal_hook::flag::register(sig, Arc::clone(&s.stop))
+                .context("cannot install the SIGINT/SIGTERM handler")?;
+        }
+        signal_hook::flag::register(SIGHUP, Arc::clone(&s.reload))
+            .context("cannot install the SIGHUP handler")?;
+        Ok(s)
+    }
+
+    fn stopping(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+}
+
+type Pipeline = DrivePipeline<pmtemp_tables::Estimator>;
+
+/// Samples taken from one drive per pass before the time-driven work (staleness, status)
+/// runs again; a backlog is worked off over several passes without waiting in between.
+const DRAIN_BATCH: usize = 1024;
+
+/// Adaptive wait: a sleep shorter than this is not worth a system call; poll instead.
+const MIN_SLEEP_NS: u64 = 2_000;
+
+/// How often the uds hubs accept new connections outside event waits (which wake up for
+/// them at once).
+const UDS_ACCEPT_PERIOD_NS: u64 = 10_000_000;
+
+/// Where one drive's samples come from.
+// One per drive, built once; boxing the iceoryx2 ports would only add an indirection on
+// the hot path.
+#[allow(clippy::large_enum_variant)]
+enum SampleInput {
+    Iceoryx2 {
+        subscriber: ipc::SampleSubscriber,
+        listener: Option<ipc::EventListener>,
+    },
+    /// Producers connect to this hub.
+    Uds(uds::Hub),
+}
+
+/// Where one drive's estimates go.
+#[allow(clippy::large_enum_variant)] // as SampleInput
+enum EstimateOutput {
+    Iceoryx2 {
+        publisher: ipc::EstimatePublisher,
+        events: ipc::EventNotifier,
+    },
+    /// Subscribers connect to this hub.
+    Uds(uds::Hub),
+}
+
+/// The ports of one drive. Field order is drop order: ports before the services they
+/// belong to.
+struct DrivePorts {
+    id: u32,
+    input: SampleInput,
+    output: EstimateOutput,
+    status: ipc::StatusPublisher,
+    _services: Vec<Box<dyn std::any::Any>>,
+    publish_errors: u64,
+    /// The producer's schedule, followed for the adaptive wait strategy.
+    cadence: Option<wait::Cadence>,
+}
+
+impl DrivePorts {
+    fn open(
+        node: &iceoryx2::node::Node<Svc>,
+        namespace: &str,
+        id: u32,
+        event: bool,
+        transport: Transport,
+    ) -> Result<Self> {
+        let names = ServiceNames::new(namespace, id);
+        let status = ipc::status_service(node, &names.status)?;
+        let status_publisher = ipc::status_publisher(&status)?;
+        let mut services: Vec<Box<dyn std::any::Any>> = Vec::new();
+        let (input, output) = match transport {
+            Transport::Iceoryx2 => {
+                let samples = ipc::sample_service(node, &names.samples)?;
+                let sample_events = ipc::event_service(node, &names.sample_events)?;
+                let estimates = ipc::estimate_service(node, &names.estimates)?;
+                let estimate_events = ipc::event_service(node, &names.estimate_events)?;
+                let input = SampleInput::Iceoryx2 {
+                    subscriber: ipc::sample_subscriber(&samples)?,
+                    listener: if event {
+                        Some(ipc::listener(&sample_events)?)
+                    } else {
+                        None
+                    },
+                };
+                let output = EstimateOutput::Iceoryx2 {
+                    publisher: ipc::estimate_publisher(&estimates)?,
+                    events: ipc::notifier(&estimate_events)?,
+                };
+                services.push(Box::new(samples));
+                services.push(Box::new(sample_events));
+                services.push(Box::new(estimates));
+                services.push(Box::new(estimate_events));
+                (input, output)
+            }
+            Transport::Uds => {
+                let hub = |stream| {
+                    let name = uds::socket_name(namespace, id, stream);
+                    uds::Hub::bind(&name).with_context(|| format!("drive {id}: uds transport"))
+                };
+                let input = SampleInput::Uds(hub(uds::Stream::Samples)?);
+                let output = EstimateOutput::Uds(hub(uds::Stream::Estimates)?);
+                (input, output)
+            }
+        };
+        services.push(Box::new(status));
+        Ok(Self {
+            id,
+            input,
+            output,
+            status: status_publisher,
+            _services: services,
+            publish_errors: 0,
+            cadence: None,
+        })
+    }
+
+    fn publish_estimate(&mut self, pipeline: &mut Pipeline, mut e: TemperatureEstimate) {
+        e.publish_timestamp_ns = now_ns();
+        let result = match &mut self.output {
+            EstimateOutput::Iceoryx2 { publisher, .. } => ipc::publish(publisher, e),
+            // A subscriber whose buffer is full misses this estimate and sees the gap in
+            // the sequence numbers, as with iceoryx2's safe overflow.
+            EstimateOutput::Uds(hub) => hub.publish(&e).map(|_| ()).map_err(Into::into),
+        };
+        if let Err(err) = result {
+            self.publish_errors += 1;
+            if self.publish_errors == 1 || self.publish_errors.is_multiple_of(10_000) {
+                tracing::error!(
+                    "drive {}: cannot publish estimate ({} failures): {err:#}",
+                    self.id,
+                    self.publish_errors
+                );
+            }
+            pipeline.set_last_error(format!("estimate publish failed: {err}"));
+        }
+    }
+
+    /// Wakes event-driven iceoryx2 clients (uds subscribers wake on their socket).
+    fn notify_estimates(&self) {
+        if let EstimateOutput::Iceoryx2 { events, .. } = &self.output {
+            let _ = events.notify();
+        }
+    }
+
+    fn next_sample(&mut self) -> Result<Option<pmtemp_shared::InverterSample>, String> {
+        match &mut self.input {
+            SampleInput::Iceoryx2 { subscriber, .. } => match subscriber.receive() {
+                Ok(Some(received)) => Ok(Some(*received.payload())),
+                Ok(None) => Ok(None),
+                Err(e) => Err(format!("{e:?}")),
+            },
+            SampleInput::Uds(hub) => hub.receive().map_err(|e| e.to_string()),
+        }
+    }
+
+    /// Receives the pending samples (at most [`DRAIN_BATCH`] per call); returns how
+    /// many were received and whether more may be pending.
+    fn drain(&mut self, pipeline: &mut Pipeline) -> (usize, bool) {
+        if let SampleInput::Iceoryx2 {
+            listener: Some(l), ..
+        } = &self.input
+        {
+            // Consume notifications before reading samples: a sample that arrives after
+            // this point leaves its notification pending and wakes the next wait.
+            let _ = l.try_wait(|_| {});
+        }
+        let mut n = 0;
+        let mut published = false;
+        while n < DRAIN_BATCH {
+            match self.next_sample() {
+                Ok(Some(sample)) => {
+                    n += 1;
+                    if let Some(c) = &mut self.cadence {
+                        c.observe(sample.sequence, sample.timestamp_ns);
+                    }
+                    if let Some(e) = pipeline.on_sample(&sample, now_ns()) {
+                        self.publish_estimate(pipeline, e);
+                        published = true;
+                    }
+                }
+                Ok(None) => break,
+                Err(err) => {
+                    tracing::error!("drive {}: cannot receive samples: {err}", self.id);
+                    pipeline.set_last_error(format!("receive failed: {err}"));
+                    break;
+                }
+            }
+        }
+        if published {
+            self.notify_estimates();
+        }
+        (n, n == DRAIN_BATCH)
+    }
+
+    /// uds only: accepts producers and subscribers that connected since the last call.
+    fn accept_uds(&mut self) {
+        let hubs = [
+            match &mut self.input {
+                SampleInput::Uds(h) => Some(h),
+                SampleInput::Iceoryx2 { .. } => None,
+            },
+            match &mut self.output {
+                EstimateOutput::Uds(h) => Some(h),
+                EstimateOutput::Iceoryx2 { .. } => None,
+            },
+        ];
+        for hub in hubs.into_iter().flatten() {
+            if let Err(e) = hub.accept_pending() {
+                tracing::warn!("drive {}: cannot accept on @{}: {e}", self.id, hub.name());
+            }
+        }
+    }
+
+    /// uds only: the descriptors an event wait watches, with whether each is a listener
+    /// (subscribers never send, so of the estimates hub only the listener is watched).
+    fn uds_fds(&self, polls: &mut Vec<libc::pollfd>, is_listener: &mut Vec<bool>) {
+        if let SampleInput::Uds(h) = &self.input {
+            polls.push(pollfd(h.listener_fd()));
+            is_listener.push(true);
+            for fd in h.peer_fds() {
+                polls.push(pollfd(fd));
+                is_listener.push(false);
+            }
+        }
+        if let EstimateOutput::Uds(h) = &self.output {
+            polls.push(pollfd(h.listener_fd()));
+            is_listener.push(true);
+        }
+    }
+
+    fn publish_status(&mut self, pipeline: &Pipeline, now: u64) {
+        if let Err(err) = ipc::publish(&self.status, pipeline.status(now)) {
+            tracing::error!("drive {}: cannot publish status: {err:#}", self.id);
+        }
+    }
+}
+
+fn pollfd(fd: std::os::fd::RawFd) -> libc::pollfd {
+    libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    }
+}
+
+fn settings(d: &LoadedDrive, config: &Config) -> DriveSettings {
+    DriveSettings {
+        decimation: d.decimation,
+        staleness_timeout_ns: (d.staleness_timeout_ms * 1e6) as u64,
+        status_period_ns: (config.status_period_ms * 1e6) as u64,
+    }
+}
+
+/// Moves freshly loaded drives into the pipelines: existing drives get the new estimator
+/// and settings (their counters continue), new drives get a pipeline, removed ones go.
+fn install_drives(
+    pipelines: &mut BTreeMap<u32, Pipeline>,
+    loaded: Vec<LoadedDrive>,
+    config: &Config,
+    now: u64,
+) {
+    let ids: Vec<u32> = loaded.iter().map(|d| d.config.id).collect();
+    pipelines.retain(|id, _| ids.contains(id));
+    for d in loaded {
+        let s = settings(&d, config);
+        let label = format!("{} (motor {})", d.table_label, d.motor_id);
+        tracing::info!(
+            "drive {}: tables {label}, decimation {}, staleness timeout {} ms",
+            d.config.id,
+            s.decimation,
+            d.staleness_timeout_ms
+        );
+        match pipelines.get_mut(&d.config.id) {
+            Some(p) => {
+                p.replace(d.estimator, s);
+                p.set_table_label(label);
+                p.set_last_error("");
+            }
+            None => {
+                let mut p = DrivePipeline::new(d.config.id, d.estimator, s, now);
+                p.set_table_label(label);
+                pipelines.insert(d.config.id, p);
+            }
+        }
+    }
+}
+
+enum LoopEnd {
+    Stop,
+    /// The new configuration changes ports (namespace, drives, wait strategy).
+    Rebuild,
+}
+
+/// What stays the same across reloads that only swap tables and settings.
+fn port_layout(c: &Config) -> (String, Vec<u32>, bool) {
+    (
+        c.namespace.clone(),
+        c.drives.iter().map(|d| d.id).collect(),
+        c.wait == WaitStrategy::Event,
+    )
+}
+
+struct Daemon<'a> {
+    config_path: PathBuf,
+    config: Config,
+    pipelines: BTreeMap<u32, Pipeline>,
+    log: &'a logging::LogHandle,
+    signals: &'a Signals,
+    transport: Transport,
+}
+
+/// Runs the daemon until SIGINT/SIGTERM.
+pub fn run(config_path: &Path, log: &logging::LogHandle, signals: &Signals) -> Result<()> {
+    run_with_transport(config_path, log, signals, Transport::Iceoryx2)
+}
+
+/// [`run`] with the sample and estimate streams on `transport`.
+pub fn run_with_transport(
+    config_path: &Path,
+    log: &logging::LogHandle,
+    signals: &Signals,
+    transport: Transport,
+) -> Result<()> {
+    let config = Config::load(config_path)?;
+    let loaded = config::load_drives(&config, config_path)?;
+    if let Err(e) = log.set_level(&config.log_level) {
+        tracing::warn!("{e}");
+    }
+    let mut daemon = Daemon {
+        config_path: config_path.to_path_buf(),
+        config,
+        pipelines: BTreeMap::new(),
+        log,
+        signals,
+        transport,
+    };
+    install_drives(&mut daemon.pipelines, loaded, &daemon.config, now_ns());
+    ipc::minimise_timer_slack();
+
+    let mut rt_applied = false;
+    loop {
+        let node = ipc::create_node("pmtemp-serve")?;
+        let event = daemon.config.wait == WaitStrategy::Event;
+        let mut ports = daemon
+            .config
+            .drives
+            .iter()
+            .map(|d| {
+                DrivePorts::open(
+                    &node,
+                    &daemon.config.namespace,
+                    d.id,
+                    event,
+                    daemon.transport,
+                )
+            })
+            .collect::<Result<Vec<_>>>()?;
+        if !rt_applied {
+            // After the ports exist, so that locked memory covers the shared memory.
+            crate::rt::apply(&daemon.config.rt);
+            rt_applied = true;
+        }
+        tracing::info!(
+            "serving drive(s) {:?} in namespace `{}`, wait strategy {:?}, transport {}",
+            daemon.pipelines.keys().collect::<Vec<_>>(),
+            daemon.config.namespace,
+            daemon.config.wait,
+            daemon.transport
+        );
+        let end = daemon.serve(&mut ports)?;
+        if let LoopEnd::Stop = end {
+            let now = now_ns();
+            for port in &mut ports {
+                if let Some(p) = daemon.pipelines.get_mut(&port.id) {
+                    if let Some(e) = p.on_shutdown() {
+                        port.publish_estimate(p, e);
+                        port.notify_estimates();
+                    }
+                    port.publish_status(p, now);
+                }
+            }
+            drop(ports);
+            drop(node);
+            tracing::info!("stopped; iceoryx2 resources released");
+            return Ok(());
+        }
+        drop(ports);
+        drop(node);
+    }
+}
+
+impl Daemon<'_> {
+    /// Tries a SIGHUP reload. Returns whether the ports must be rebuilt.
+    fn reload(&mut self) -> bool {
+        tracing::info!("SIGHUP: reloading {}", self.config_path.display());
+        let result = Config::load(&self.config_path).and_then(|c| {
+            let loaded = config::load_drives(&c, &self.config_path)?;
+            Ok((c, loaded))
+        });
+        let (new_config, loaded) = match result {
+            Ok(v) => v,
+            Err(e) => {
+                tracing::error!("reload refused, keeping the running configuration: {e}");
+                // The full error (with paths) is in the log; the status gets the gist.
+                let text = format!("reload failed: {}", e.status_text());
+                for p in self.pipelines.values_mut() {
+                    p.set_last_error(text.clone());
+                }
+                return false;
+            }
+        };
+        if new_config.rt != self.config.rt {
+            tracing::warn!("rt settings changed; they take effect at the next restart");
+        }
+        if let Err(e) = self.log.set_level(&new_config.log_level) {
+            tracing::warn!("{e}");
+        }
+        let rebuild = port_layout(&new_config) != port_layout(&self.config);
+        install_drives(&mut self.pipelines, loaded, &new_config, now_ns());
+        self.config = new_config;
+        tracing::info!(
+            "reload done{}",
+            if rebuild { "; reopening ports" } else { "" }
+        );
+        rebuild
+    }
+
+    fn serve(&mut self, ports: &mut [DrivePorts]) -> Result<LoopEnd> {
+        let status_period_ns = (self.config.status_period_ms * 1e6) as u64;
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Svc>()
+            .context("cannot create the iceoryx2 wait set")?;
+        // The guards borrow the listeners; they only live while waiting, so the ports can
+        // be drained mutably in between.
+        let listeners: Vec<ipc::EventListener> = ports
+            .iter_mut()
+            .filter_map(|p| match &mut p.input {
+                SampleInput::Iceoryx2 { listener, .. } => listener.take(),
+                SampleInput::Uds(_) => None,
+            })
+            .collect();
+        let uds = self.transport == Transport::Uds;
+        let mut next_accept = 0u64;
+        let mut polls: Vec<libc::pollfd> = Vec::new();
+        let mut poll_is_listener: Vec<bool> = Vec::new();
+        let _guards = listeners
+            .iter()
+            .map(|l| waitset.attach_notification(l))
+            .collect::<Result<Vec<_>, _>>()
+            .context("cannot attach the sample listeners to the wait set")?;
+        let mut next_status = now_ns();
+        let mut idle_backoff_ns = 0u64;
+        let mut lateness = wait::WakeLateness::default();
+
+        let result = loop {
+            if self.signals.stopping() {
+                break LoopEnd::Stop;
+            }
+            if self.signals.reload.swap(false, Ordering::Relaxed) && self.reload() {
+                break LoopEnd::Rebuild;
+            }
+
+            for l in &listeners {
+                let _ = l.try_wait(|_| {});
+            }
+            let mut received = 0;
+            let mut more = false;
+            for port in ports.iter_mut() {
+                if let Some(p) = self.pipelines.get_mut(&port.id) {
+                    let (n, m) = port.drain(p);
+                    received += n;
+                    more |= m;
+                }
+            }
+
+            let now = now_ns();
+            for port in ports.iter_mut() {
+                if let Some(p) = self.pipelines.get_mut(&port.id)
+                    && let Some(e) = p.on_tick(now)
+                {
+                    port.publish_estimate(p, e);
+                    port.notify_estimates();
+                }
+            }
+            if uds && now >= next_accept {
+                for port in ports.iter_mut() {
+                    port.accept_uds();
+                }
+                next_accept = now + UDS_ACCEPT_PERIOD_NS;
+            }
+            if now >= next_status {
+                for port in ports.iter_mut() {
+                    if let Some(p) = self.pipelines.get(&port.id) {
+                        port.publish_status(p, now);
+                    }
+                }
+                next_status += status_period_ns;
+                if next_status <= now {
+                    next_status = now + status_period_ns;
+                }
+            }
+            if more {
+                continue;
+            }
+
+            // Never sleep past the next status or staleness deadline, nor longer than
+            // 100 ms (signals are checked once per pass).
+            let deadline = self
+                .pipelines
+                .values()
+                .filter_map(|p| p.stale_deadline_ns())
+                .min()
+                .unwrap_or(u64::MAX)
+                .min(next_status)
+                .min(now + 100_000_000);
+            match self.config.wait {
+                WaitStrategy::Event if uds => {
+                    polls.clear();
+                    poll_is_listener.clear();
+                    for port in ports.iter() {
+                        port.uds_fds(&mut polls, &mut poll_is_listener);
+                    }
+                    uds::wait_pollfds(&mut polls, deadline.saturating_sub(now_ns()))
+                        .context("waiting on the uds sockets failed")?;
+                    let connecting = polls
+                        .iter()
+                        .zip(&poll_is_listener)
+                        .any(|(p, &l)| l && p.revents != 0);
+                    if connecting {
+                        for port in ports.iter_mut() {
+                            port.accept_uds();
+                        }
+                    }
+                }
+                WaitStrategy::Event => {
+                    let timeout = Duration::from_nanos(deadline.saturating_sub(now_ns()));
+                    if listeners.is_empty() {
+                        std::thread::sleep(timeout);
+                    } else {
+                        waitset
+                            .wait_and_process_once_with_timeout(
+                                |_| CallbackProgression::Continue,
+                                timeout,
+                            )
+                            .context("waiting for sample notifications failed")?;
+                    }
+                }
+                WaitStrategy::Poll => std::hint::spin_loop(),
+                WaitStrategy::Adaptive {
+                    period_us,
+                    wake_ahead_us,
+                } => {
+                    let period_ns = ((period_us * 1e3) as u64).max(1);
+                    let ahead_ns = (wake_ahead_us * 1e3) as u64;
+                    if received > 0 {
+                        idle_backoff_ns = 0;
+                    }
+                    let mut expected: Option<u64> = None;
+                    for port in ports.iter_mut() {
+                        // (Re)started, or the period changed on SIGHUP.
+                        if port
+                            .cadence
+                            .as_ref()
+                            .is_none_or(|c| c.period_ns() != period_ns)
+                        {
+                            port.cadence = Some(wait::Cadence::new(period_ns));
+                        }
+                        let running = self
+                            .pipelines
+                            .get(&port.id)
+                            .is_some_and(|p| p.state() == pmtemp_shared::DriveState::Running);
+                        if running
+                            && let Some(due) = port.cadence.as_ref().and_then(|c| c.next_due_ns())
+                        {
+                            expected = Some(expected.map_or(due, |e: u64| e.min(due)));
+                        }
+                    }
+                    let now = now_ns();
+                    match expected {
+                        Some(due) if now + ahead_ns < due => {
+                            // Ask to be woken early by the kernel's usual lateness, so
+                            // that the wake-up lands `wake_ahead` before the sample.
+                            let target = due
+                                .saturating_sub(ahead_ns + lateness.estimate_ns())
+                                .min(deadline);
+                            if target > now + MIN_SLEEP_NS {
+                                ipc::sleep_until_ns(target);
+                                lateness.observe(now_ns().saturating_sub(target), period_ns);
+                            } else {
+                                if received > 0 {
+                                    lateness.skipped();
+                                }
+                                std::hint::spin_loop();
+                            }
+                        }
+                        Some(due) if now < due + period_ns + ahead_ns => std::hint::spin_loop(),
+                        _ => {
+                            // Overdue or idle: back off from one period up to 1 ms so that
+                            // a stopped producer does not cost a core.
+                            idle_backoff_ns = (idle_backoff_ns * 2).clamp(period_ns, 1_000_000);
+                            ipc::sleep_until_ns((now + idle_backoff_ns).min(deadline));
+                        }
+                    }
+                }
+            }
+        };
+        drop(_guards);
+        Ok(result)
+    }
+}

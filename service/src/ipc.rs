@@ -1,0 +1,390 @@
+//! iceoryx2 plumbing shared by the daemon, the producer and the tools.
+//!
+//! Every pmtemp service is opened here with the settings of [`pmtemp_shared::qos`], so that
+//! whichever process creates a service first (daemon, producer or a client) creates it the
+//! way every other process expects; iceoryx2 refuses to open a service whose settings are
+//! smaller than what the opener asks for. Nodes are created with iceoryx2's own signal
+//! handling disabled: the programs install their own SIGINT/SIGTERM/SIGHUP handlers
+//! (signal-hook) and must see those signals themselves.
+//!
+//! Time is `CLOCK_MONOTONIC` in nanoseconds everywhere ([`now_ns`]), the clock the message
+//! timestamps are defined on.
+
+use anyhow::{Context, Result};
+use iceoryx2::node::NodeView;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use pmtemp_shared::{DriveStatus, InverterSample, TemperatureEstimate, qos};
+
+/// The iceoryx2 service flavour every pmtemp process uses: inter-process, shared memory.
+pub type Svc = ipc::Service;
+
+pub type SamplePublisher = Publisher<Svc, InverterSample, ()>;
+pub type SampleSubscriber = Subscriber<Svc, InverterSample, ()>;
+pub type EstimatePublisher = Publisher<Svc, TemperatureEstimate, ()>;
+pub type EstimateSubscriber = Subscriber<Svc, TemperatureEstimate, ()>;
+pub type StatusPublisher = Publisher<Svc, DriveStatus, ()>;
+pub type StatusSubscriber = Subscriber<Svc, DriveStatus, ()>;
+pub type EventNotifier = Notifier<Svc>;
+pub type EventListener = Listener<Svc>;
+
+/// `CLOCK_MONOTONIC` now, in nanoseconds.
+pub fn now_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux,
+    // so the call cannot fail.
+    unsafe {
+        libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Sleeps until `CLOCK_MONOTONIC` reaches `deadline_ns` (absolute, so repeated sleeps do
+/// not accumulate drift). Returns early only on a signal; callers re-check their flags.
+pub fn sleep_until_ns(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: `ts` is a valid timespec and the remainder pointer may be null with
+    // TIMER_ABSTIME. EINTR simply returns early, which is what we want.
+    unsafe {
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &ts,
+            std::ptr::null_mut(),
+        );
+    }
+}
+
+/// Sets this thread's timer slack to 1 ns. The default slack of 50 µs lets the kernel
+/// delay every timed wake-up by up to a whole 20 kHz period.
+pub fn minimise_timer_slack() {
+    // SAFETY: PR_SET_TIMERSLACK takes one integer argument and has no memory effects.
+    unsafe {
+        libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0);
+    }
+}
+
+/// Quiets iceoryx2's own console logger down to errors unless `IOX2_LOG_LEVEL` says
+/// otherwise; our programs log through `tracing`.
+pub fn init_iceoryx2_logging() {
+    set_log_level_from_env_or(LogLevel::Error);
+}
+
+/// Removes the shared-memory resources that dead nodes (processes killed without cleanup,
+/// on this machine and iceoryx2 configuration) left behind. Only nodes that iceoryx2 has
+/// verified dead are touched; live nodes of other programs are never affected. Returns the
+/// number of nodes cleaned.
+pub fn cleanup_dead_nodes() -> usize {
+    let mut dead = Vec::new();
+    let listed = Node::<Svc>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(view);
+        }
+        CallbackProgression::Continue
+    });
+    if let Err(e) = listed {
+        tracing::warn!("cannot list iceoryx2 nodes to clean up dead ones: {e}");
+        return 0;
+    }
+    let mut cleaned = 0;
+    for view in dead {
+        let who = view
+            .details()
+            .as_ref()
+            .map(|d| format!("`{}` (pid {})", d.name().as_str(), d.process_id().value()))
+            .unwrap_or_else(|| "<unknown>".to_string());
+        match view.try_remove_stale_resources() {
+            Ok(()) => {
+                cleaned += 1;
+                tracing::info!("removed stale iceoryx2 resources of dead node {who}");
+            }
+            Err(e) => tracing::warn!("cannot remove resources of dead node {who}: {e}"),
+        }
+    }
+    cleaned
+}
+
+/// Creates an iceoryx2 node called `name` (shown by `iox2 node list`), after cleaning up
+/// resources of dead nodes so that a restart never fails on leftovers.
+pub fn create_node(name: &str) -> Result<Node<Svc>> {
+    check_registry_owner(Config::global_config())?;
+    cleanup_dead_nodes();
+    let node_name = NodeName::new(name)
+        .map_err(|e| anyhow::anyhow!("invalid iceoryx2 node name `{name}`: {e:?}"))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Svc>()
+        .with_context(|| {
+            format!(
+                "cannot create iceoryx2 node `{name}` (is /dev/shm writable and \
+                 {} accessible?)",
+                Config::global_config().global.root_path().as_str()
+            )
+        })
+}
+
+/// Refuses an iceoryx2 registry (root, service and node directories) that another user
+/// controls. Whoever owns those directories, or may write to them, can plant service
+/// records and shared-memory segments that pmtemp processes would open and trust: fake
+/// samples for the daemon, fake estimates for protection. With the default root in
+/// `/tmp`, another user could create it before pmtemp first runs; the deployment creates
+/// it at boot (`deploy/pmtemp.tmpfiles`), and this check makes a planted one an error.
+pub fn check_registry_owner(config: &Config) -> Result<()> {
+    use std::os::unix::fs::MetadataExt;
+    let global = &config.global;
+    // SAFETY: geteuid has no preconditions.
+    let euid = unsafe { libc::geteuid() };
+    for dir in [*global.root_path(), global.service_dir(), global.node_dir()] {
+        let dir = dir.as_str().to_string();
+        let meta = match std::fs::metadata(&dir) {
+            Ok(m) => m,
+            // Created by the first node, with iceoryx2's owner-only modes.
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+            Err(e) => {
+                return Err(anyhow::anyhow!(
+                    "cannot check the iceoryx2 directory {dir}: {e}"
+                ));
+            }
+        };
+        let (uid, mode) = (meta.uid(), meta.mode() & 0o7777);
+        if uid != euid && uid != 0 {
+            anyhow::bail!(
+                "the iceoryx2 directory {dir} belongs to uid {uid}, not to this user (uid \
+                 {euid}) or root: that user could plant fake pmtemp services (fake samples or \
+                 estimates); remove it, or create it for the pmtemp user before anything runs \
+                 (deploy/pmtemp.tmpfiles)"
+            );
+        }
+        if mode & 0o022 != 0 {
+            anyhow::bail!(
+                "the iceoryx2 directory {dir} has mode {mode:o}: users other than its owner \
+                 may write to it and could plant fake pmtemp services; make it 0750 \
+                 (`chmod 0750 {dir}`, see deploy/pmtemp.tmpfiles)"
+            );
+        }
+    }
+    Ok(())
+}
+
+fn service_name(name: &str) -> Result<ServiceName> {
+    ServiceName::new(name).map_err(|e| anyhow::anyhow!("invalid service name `{name}`: {e:?}"))
+}
+
+/// Opens (or creates) the sample service of a drive.
+pub fn sample_service(
+    node: &Node<Svc>,
+    name: &str,
+) -> Result<PubSubFactory<Svc, InverterSample, ()>> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<InverterSample>()
+        .enable_safe_overflow(true)
+        .max_publishers(qos::SAMPLE_MAX_PUBLISHERS)
+        .max_subscribers(qos::SAMPLE_MAX_SUBSCRIBERS)
+        .subscriber_max_buffer_size(qos::SAMPLE_BUFFER)
+        .history_size(0)
+        .max_nodes(qos::MAX_NODES)
+        .open_or_create()
+        .map_err(|e| pubsub_open_error::<InverterSample>(name, e))
+}
+
+/// Opens (or creates) the estimate service of a drive.
+pub fn estimate_service(
+    node: &Node<Svc>,
+    name: &str,
+) -> Result<PubSubFactory<Svc, TemperatureEstimate, ()>> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<TemperatureEstimate>()
+        .enable_safe_overflow(true)
+        .max_publishers(qos::ESTIMATE_MAX_PUBLISHERS)
+        .max_subscribers(qos::ESTIMATE_MAX_SUBSCRIBERS)
+        .subscriber_max_buffer_size(qos::ESTIMATE_BUFFER)
+        .history_size(qos::ESTIMATE_HISTORY)
+        .max_nodes(qos::MAX_NODES)
+        .open_or_create()
+        .map_err(|e| pubsub_open_error::<TemperatureEstimate>(name, e))
+}
+
+/// Opens (or creates) the status service of a drive.
+pub fn status_service(node: &Node<Svc>, name: &str) -> Result<PubSubFactory<Svc, DriveStatus, ()>> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<DriveStatus>()
+        .enable_safe_overflow(true)
+        .max_publishers(qos::ESTIMATE_MAX_PUBLISHERS)
+        .max_subscribers(qos::ESTIMATE_MAX_SUBSCRIBERS)
+        .subscriber_max_buffer_size(qos::STATUS_BUFFER)
+        .history_size(qos::STATUS_HISTORY)
+        .max_nodes(qos::MAX_NODES)
+        .open_or_create()
+        .map_err(|e| pubsub_open_error::<DriveStatus>(name, e))
+}
+
+/// Opens (or creates) an event service (`sample_events` or `estimate_events`).
+pub fn event_service(node: &Node<Svc>, name: &str) -> Result<EventFactory<Svc>> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(qos::EVENT_MAX_NOTIFIERS)
+        .max_listeners(qos::EVENT_MAX_LISTENERS)
+        .max_nodes(qos::EVENT_MAX_NODES)
+        .open_or_create()
+        .with_context(|| open_hint(name))
+}
+
+/// A publish-subscribe service that cannot be opened. A different message type is named
+/// as such: it is what a process built with another message layout meets (the layout
+/// version is part of every pmtemp type name), and the generic hint would hide it.
+fn pubsub_open_error<T: ZeroCopySend>(
+    name: &str,
+    e: iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
+) -> anyhow::Error {
+    use iceoryx2::service::builder::publish_subscribe::{
+        PublishSubscribeOpenError as Open, PublishSubscribeOpenOrCreateError as OpenOrCreate,
+    };
+    if let OpenOrCreate::PublishSubscribeOpenError(Open::IncompatibleTypes) = e {
+        // SAFETY: `type_name` is unsafe to implement, not to call.
+        let ours = unsafe { <T as ZeroCopySend>::type_name() };
+        return anyhow::anyhow!(
+            "iceoryx2 service `{name}` carries another message type than this build's \
+             `{ours}` (pmtemp message layout version {}): it was created by a pmtemp \
+             process of another release, or by another program; stop it and run every \
+             pmtemp process (producer, daemon, clients) from the same release ({e})",
+            pmtemp_shared::LAYOUT_VERSION
+        );
+    }
+    anyhow::Error::new(e).context(open_hint(name))
+}
+
+fn open_hint(name: &str) -> String {
+    format!(
+        "cannot open iceoryx2 service `{name}`: another process may have created it with \
+         other settings or message layout (mixed pmtemp versions?), or it was left behind \
+         by a process of another user"
+    )
+}
+
+pub fn sample_publisher(
+    factory: &PubSubFactory<Svc, InverterSample, ()>,
+) -> Result<SamplePublisher> {
+    factory
+        .publisher_builder()
+        .create()
+        .context("cannot create the sample publisher (is another producer running for this drive?)")
+}
+
+pub fn sample_subscriber(
+    factory: &PubSubFactory<Svc, InverterSample, ()>,
+) -> Result<SampleSubscriber> {
+    factory
+        .subscriber_builder()
+        .buffer_size(qos::SAMPLE_BUFFER)
+        .create()
+        .context("cannot create a sample subscriber (too many subscribers?)")
+}
+
+pub fn estimate_publisher(
+    factory: &PubSubFactory<Svc, TemperatureEstimate, ()>,
+) -> Result<EstimatePublisher> {
+    factory
+        .publisher_builder()
+        .create()
+        .context("cannot create the estimate publisher (is another daemon serving this drive?)")
+}
+
+pub fn estimate_subscriber(
+    factory: &PubSubFactory<Svc, TemperatureEstimate, ()>,
+) -> Result<EstimateSubscriber> {
+    factory
+        .subscriber_builder()
+        .buffer_size(qos::ESTIMATE_BUFFER)
+        .create()
+        .context("cannot create an estimate subscriber (too many subscribers?)")
+}
+
+pub fn status_publisher(factory: &PubSubFactory<Svc, DriveStatus, ()>) -> Result<StatusPublisher> {
+    factory
+        .publisher_builder()
+        .create()
+        .context("cannot create the status publisher (is another daemon serving this drive?)")
+}
+
+pub fn status_subscriber(
+    factory: &PubSubFactory<Svc, DriveStatus, ()>,
+) -> Result<StatusSubscriber> {
+    factory
+        .subscriber_builder()
+        .buffer_size(qos::STATUS_BUFFER)
+        .create()
+        .context("cannot create a status subscriber (too many subscribers?)")
+}
+
+pub fn notifier(factory: &EventFactory<Svc>) -> Result<EventNotifier> {
+    factory
+        .notifier_builder()
+        .create()
+        .context("cannot create an event notifier")
+}
+
+pub fn listener(factory: &EventFactory<Svc>) -> Result<EventListener> {
+    factory
+        .listener_builder()
+        .create()
+        .context("cannot create an event listener")
+}
+
+/// Publishes one value zero-copy: loans a slot in shared memory, writes it in place, sends.
+pub fn publish<T: std::fmt::Debug + ZeroCopySend + Copy>(
+    publisher: &Publisher<Svc, T, ()>,
+    value: T,
+) -> Result<()> {
+    let slot = publisher
+        .loan_uninit()
+        .context("cannot loan a shared-memory slot")?;
+    slot.write_payload(value)
+        .send()
+        .context("cannot send a sample")?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn monotonic_clock_advances_and_sleep_until_waits() {
+        let a = now_ns();
+        sleep_until_ns(a + 2_000_000);
+        let b = now_ns();
+        assert!(b >= a + 2_000_000, "slept {} ns", b - a);
+    }
+
+    #[test]
+    fn sample_round_trip_through_shared_memory() {
+        let names =
+            pmtemp_shared::ServiceNames::new(&format!("pmtemp-unit-{}", std::process::id()), 3);
+        let node = create_node("pmtemp-ipc-unit-test").unwrap();
+        let svc = sample_service(&node, &names.samples).unwrap();
+        let sub = sample_subscriber(&svc).unwrap();
+        let publisher = sample_publisher(&svc).unwrap();
+        let sample = InverterSample {
+            drive_id: 3,
+            sequence: 42,
+            vq_ref_v: 12.5,
+            ..Default::default()
+        };
+        publish(&publisher, sample).unwrap();
+        let got = sub.receive().unwrap().expect("a sample");
+        assert_eq!(*got.payload(), sample);
+        assert!(sub.receive().unwrap().is_none());
+    }
+}

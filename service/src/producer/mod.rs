@@ -1,0 +1,368 @@
+//! The producer: publishes `InverterSample`s of one drive into shared memory at a fixed
+//! rate, from a live simulation or a recording.
+//!
+//! The sample for deadline `k` is computed before the pacer waits for that deadline, so the
+//! time between the deadline and the publish is only the wake-up latency plus one zero-copy
+//! send, not the simulator's step time. Each published sample gets the next sequence number
+//! (starting at 0: a daemon treats sequence 0 as the start of a new stream) and its
+//! `timestamp_ns` is `CLOCK_MONOTONIC` at publish. After each sample the producer may
+//! notify the drive's `sample_events` service so that an event-driven daemon wakes up.
+//!
+//! With [`Transport::Uds`] (the load test's baseline) the samples go to the daemon's
+//! samples socket instead ([`crate::transport::uds`]); the producer connects to it
+//! (waiting up to `wait_timeout_s`), and a sample the daemon's full socket buffer refuses
+//! is dropped and counted, never waited for.
+
+pub mod pacer;
+pub mod source;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result};
+use iceoryx2::prelude::PortFactory;
+use pmtemp_shared::{InverterSample, ServiceNames};
+use serde::{Deserialize, Serialize};
+
+use crate::ipc::{self, now_ns};
+use crate::transport::{Transport, uds};
+pub use pacer::{Pacer, PacerConfig, PacerStats};
+pub use source::{SampleSource, SourceSample};
+
+/// When the producer notifies the `sample_events` service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum NotifyMode {
+    /// After every sample (event-driven daemons need this).
+    Every,
+    /// Never (the daemon polls; saves one system call per sample).
+    None,
+}
+
+/// How samples are paced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Pacing {
+    /// Sample `k` at `k / rate_hz` after the start, whatever the source's own time says.
+    FixedRate { rate_hz: f64 },
+    /// Sample at `(t_s − t_s of the first) / speedup` after the start.
+    SourceTime { speedup: f64, nominal_period_s: f64 },
+}
+
+impl Pacing {
+    fn period_ns(&self) -> u64 {
+        match *self {
+            Pacing::FixedRate { rate_hz } => (1e9 / rate_hz) as u64,
+            Pacing::SourceTime {
+                speedup,
+                nominal_period_s,
+            } => (nominal_period_s * 1e9 / speedup) as u64,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct ProducerOptions {
+    pub drive_id: u32,
+    pub namespace: String,
+    pub pacing: Pacing,
+    /// Stop after this much publish time.
+    pub duration_s: Option<f64>,
+    pub notify: NotifyMode,
+    pub spin_ns: u64,
+    pub max_catch_up_ns: u64,
+    /// Simulate a crash: SIGKILL itself right after publishing this many samples.
+    pub kill_after_samples: Option<u64>,
+    /// Before the first sample, wait until this many subscribers are connected
+    /// (the daemon, observers), so that none misses the start of the stream.
+    pub wait_for_subscribers: usize,
+    pub wait_timeout_s: f64,
+    pub transport: Transport,
+}
+
+/// What a producer run did; printed as one JSON line at the end.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ProducerSummary {
+    pub drive_id: u32,
+    pub samples: u64,
+    pub missed_deadlines: u64,
+    pub max_late_us: f64,
+    pub mean_late_us: f64,
+    pub resyncs: u64,
+    pub skipped_periods: u64,
+    pub send_errors: u64,
+    /// Samples sent (counted in `samples`) that the receiver's full socket buffer dropped
+    /// (uds transport only; iceoryx2 overwrites the receiver's oldest sample instead).
+    pub dropped: u64,
+    pub notify_errors: u64,
+    pub elapsed_s: f64,
+    pub rate_hz: f64,
+    pub last_sequence: Option<u64>,
+    /// Why the run ended: `source_exhausted`, `duration`, `signal`.
+    pub end: String,
+}
+
+/// The iceoryx2 ports of the producer. Field order is drop order: ports, then services,
+/// then the node (dropping them removes this producer's iceoryx2 resources).
+struct Iceoryx2Sink {
+    notifier: Option<ipc::EventNotifier>,
+    publisher: ipc::SamplePublisher,
+    _events: iceoryx2::service::port_factory::event::PortFactory<ipc::Svc>,
+    samples: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Svc,
+        InverterSample,
+        (),
+    >,
+    _node: iceoryx2::node::Node<ipc::Svc>,
+}
+
+/// Where the samples go.
+// Built once; boxing the iceoryx2 ports would only add an indirection per sample.
+#[allow(clippy::large_enum_variant)]
+enum Sink {
+    Iceoryx2(Iceoryx2Sink),
+    Uds { peer: uds::Peer, name: String },
+}
+
+/// What became of one sample.
+enum Sent {
+    Published,
+    /// Sent, but dropped by a full receiver (uds).
+    Dropped,
+}
+
+impl Sink {
+    fn open(
+        opts: &ProducerOptions,
+        names: &ServiceNames,
+        stopped: &dyn Fn() -> bool,
+    ) -> Result<Self> {
+        match opts.transport {
+            Transport::Iceoryx2 => {
+                let node = ipc::create_node(&format!("pmtemp-produce-{}", opts.drive_id))?;
+                let samples = ipc::sample_service(&node, &names.samples)?;
+                let events = ipc::event_service(&node, &names.sample_events)?;
+                let publisher = ipc::sample_publisher(&samples)?;
+                let notifier = match opts.notify {
+                    NotifyMode::Every => Some(ipc::notifier(&events)?),
+                    NotifyMode::None => None,
+                };
+                let sink = Iceoryx2Sink {
+                    notifier,
+                    publisher,
+                    _events: events,
+                    samples,
+                    _node: node,
+                };
+                if opts.wait_for_subscribers > 0 {
+                    tracing::info!(
+                        "waiting for {} subscriber(s) on {}",
+                        opts.wait_for_subscribers,
+                        names.samples
+                    );
+                    wait_until(opts, stopped, || {
+                        sink.samples.dynamic_config().number_of_subscribers()
+                            >= opts.wait_for_subscribers
+                    })
+                    .with_context(|| {
+                        format!(
+                            "no {} subscriber(s) on {} within {} s (is the daemon running \
+                             with namespace `{}`?)",
+                            opts.wait_for_subscribers,
+                            names.samples,
+                            opts.wait_timeout_s,
+                            opts.namespace
+                        )
+                    })?;
+                }
+                Ok(Sink::Iceoryx2(sink))
+            }
+            Transport::Uds => {
+                // The daemon binds the socket; there is nobody to send to before it does.
+                let name = uds::socket_name(&opts.namespace, opts.drive_id, uds::Stream::Samples);
+                tracing::info!("connecting to the daemon's socket @{name}");
+                let mut peer = None;
+                let mut last_error = None;
+                wait_until(opts, stopped, || match uds::Peer::connect(&name) {
+                    Ok(p) => {
+                        peer = Some(p);
+                        true
+                    }
+                    Err(e) => {
+                        last_error = Some(e);
+                        false
+                    }
+                })
+                .with_context(|| {
+                    format!(
+                        "cannot connect to @{name} within {} s ({}); is `pmtemp serve \
+                         --transport uds` running with namespace `{}`?",
+                        opts.wait_timeout_s.max(0.0),
+                        last_error.map_or_else(|| "no attempt".to_string(), |e| e.to_string()),
+                        opts.namespace
+                    )
+                })?;
+                let peer = peer.context("connected without a socket")?;
+                Ok(Sink::Uds { peer, name })
+            }
+        }
+    }
+
+    fn send(&mut self, sample: InverterSample, summary: &mut ProducerSummary) -> Result<Sent> {
+        match self {
+            Sink::Iceoryx2(s) => {
+                ipc::publish(&s.publisher, sample)?;
+                if let Some(n) = &s.notifier
+                    && n.notify().is_err()
+                {
+                    summary.notify_errors += 1;
+                }
+                Ok(Sent::Published)
+            }
+            Sink::Uds { peer, name } => match peer.send(&sample)? {
+                uds::Sent::Delivered => Ok(Sent::Published),
+                uds::Sent::Full => Ok(Sent::Dropped),
+                uds::Sent::Closed => {
+                    // The daemon went away: try once to reach a restarted one; the
+                    // sample itself is gone either way.
+                    if let Ok(p) = uds::Peer::connect(name) {
+                        *peer = p;
+                    }
+                    anyhow::bail!("the daemon closed the socket @{name}")
+                }
+            },
+        }
+    }
+}
+
+/// Polls `ready` every 5 ms until it holds, the wait timeout passes or `stopped`.
+fn wait_until(
+    opts: &ProducerOptions,
+    stopped: &dyn Fn() -> bool,
+    mut ready: impl FnMut() -> bool,
+) -> Result<()> {
+    let until = now_ns() + (opts.wait_timeout_s.max(0.0) * 1e9) as u64;
+    loop {
+        if ready() {
+            return Ok(());
+        }
+        if stopped() {
+            anyhow::bail!("stopped by a signal while waiting");
+        }
+        if now_ns() > until {
+            anyhow::bail!("timed out");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+}
+
+/// Runs the publish loop until the source ends, the duration passes or `stop` is set.
+pub fn run(
+    source: &mut dyn SampleSource,
+    opts: &ProducerOptions,
+    stop: &AtomicBool,
+) -> Result<ProducerSummary> {
+    let names = ServiceNames::new(&opts.namespace, opts.drive_id);
+    let stopped = || stop.load(Ordering::Relaxed);
+    let mut sink = Sink::open(opts, &names, &stopped)?;
+
+    ipc::minimise_timer_slack();
+    let period_ns = opts.pacing.period_ns().max(1);
+    let mut pacer = Pacer::new(
+        PacerConfig {
+            period_ns,
+            spin_ns: opts.spin_ns,
+            max_catch_up_ns: opts.max_catch_up_ns,
+        },
+        // The first deadline is one period out, so setup jitter is not counted as lateness.
+        now_ns() + period_ns,
+    );
+    let duration_ns = opts.duration_s.map(|d| (d * 1e9) as u64);
+    let mut summary = ProducerSummary {
+        drive_id: opts.drive_id,
+        rate_hz: 1e9 / period_ns as f64,
+        end: "source_exhausted".into(),
+        ..Default::default()
+    };
+    let mut first_t_s = None;
+    let mut sequence: u64 = 0;
+    let started = now_ns();
+
+    loop {
+        if stopped() {
+            summary.end = "signal".into();
+            break;
+        }
+        let Some(next) = source.next_sample() else {
+            break;
+        };
+        let offset_ns = match opts.pacing {
+            Pacing::FixedRate { .. } => sequence.saturating_mul(period_ns),
+            Pacing::SourceTime { speedup, .. } => {
+                let t0 = *first_t_s.get_or_insert(next.t_s);
+                (((next.t_s - t0) / speedup).max(0.0) * 1e9) as u64
+            }
+        };
+        if duration_ns.is_some_and(|d| offset_ns >= d) {
+            summary.end = "duration".into();
+            break;
+        }
+        pacer.wait(offset_ns, &stopped);
+        if stopped() {
+            summary.end = "signal".into();
+            break;
+        }
+        let sample = InverterSample {
+            drive_id: opts.drive_id,
+            sequence,
+            timestamp_ns: now_ns(),
+            ..next.sample
+        };
+        match sink.send(sample, &mut summary) {
+            Ok(sent) => {
+                if let Sent::Dropped = sent {
+                    summary.dropped += 1;
+                }
+                summary.samples += 1;
+                summary.last_sequence = Some(sequence);
+                sequence += 1;
+            }
+            Err(e) => {
+                summary.send_errors += 1;
+                if summary.send_errors == 1 {
+                    tracing::error!("cannot publish sample {sequence}: {e:#}");
+                }
+            }
+        }
+        if opts.kill_after_samples == Some(summary.samples) {
+            tracing::warn!(
+                "--kill-after-samples {}: killing myself with SIGKILL",
+                summary.samples
+            );
+            // SAFETY: kill(getpid(), SIGKILL) has no memory effects; it ends the process
+            // exactly like `kill -9`, leaving its iceoryx2 resources behind on purpose.
+            unsafe {
+                libc::kill(libc::getpid(), libc::SIGKILL);
+            }
+        }
+    }
+
+    let stats = pacer.stats();
+    summary.missed_deadlines = stats.missed;
+    summary.max_late_us = stats.max_late_ns as f64 / 1e3;
+    summary.mean_late_us = if stats.deadlines > 0 {
+        stats.total_late_ns as f64 / stats.deadlines as f64 / 1e3
+    } else {
+        0.0
+    };
+    summary.resyncs = stats.resyncs;
+    summary.skipped_periods = stats.skipped_periods;
+    summary.elapsed_s = (now_ns() - started) as f64 / 1e9;
+    drop(sink);
+    Ok(summary)
+}
+
+/// Parses `--speedup`-like positive finite numbers.
+pub fn positive(value: f64, what: &str) -> Result<f64> {
+    (value.is_finite() && value > 0.0)
+        .then_some(value)
+        .with_context(|| format!("{what} must be a positive number, got {value}"))
+}

@@ -1,0 +1,317 @@
+//! Closing the loop on the software bench (issue 7): calibrate on the paper's
+//! calibration recordings, where DC-link voltage, switching frequency and heatsink are
+//! constant and the winding follows the magnet, then diagnose recordings in which one
+//! of them moves. Diagnosis must name the effect and its channel, and on a *separate*
+//! recording (another seed, for the winding also another profile) the estimator's max
+//! |error| must drop at least 3× and end at or below 3 °C. On a recording without an
+//! extra effect nothing is added. One test runs the real `pmtemp diagnose` binary.
+//!
+//! The validation scenarios compress the thermal run 30-fold, so (as in the
+//! calibration end-to-end test) the estimator runs with τ = 0.3 s.
+//!
+//! Release only (about a minute there):
+//! `cargo test -p pmtemp-service --release --test diagnose -- --nocapture`.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use pmtemp_service::cmd::diagnose::{detect, score};
+use pmtemp_service::cmd::estimate::EstimatorSetup;
+use pmtemp_sim::Scenario;
+use pmtemp_tables::calibration::{self, NoProgress};
+use pmtemp_tables::diagnosis::{self, Diagnosis, DiagnosisInput, DiagnosisOptions};
+use pmtemp_tables::recording::Recording;
+use pmtemp_tables::{CalibratedModel, EstimatorConfig};
+
+fn config() -> EstimatorConfig {
+    EstimatorConfig {
+        filter_time_constant_s: 0.3,
+        ..EstimatorConfig::default()
+    }
+}
+
+fn setup() -> EstimatorSetup {
+    EstimatorSetup {
+        config: config(),
+        aux_channels: Vec::new(),
+        source: "defaults with filter_time_constant_s = 0.3".into(),
+    }
+}
+
+fn sim(name: &str, overrides: &str) -> Recording {
+    let s = Scenario::builtin(name).unwrap();
+    let s = if overrides.is_empty() {
+        s
+    } else {
+        s.with_overrides(overrides).unwrap()
+    };
+    pmtemp_sim::simulate(&s).unwrap()
+}
+
+/// The model calibrated from the built-in calibration scenarios (all effects at their
+/// physical size; only what those scenarios hold constant is unknown to it).
+fn model() -> &'static CalibratedModel {
+    static MODEL: OnceLock<CalibratedModel> = OnceLock::new();
+    MODEL.get_or_init(|| {
+        let text = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/default-motor.toml"),
+        )
+        .unwrap();
+        let motor: calibration::options::MotorFile = toml::from_str(&text).unwrap();
+        let names = [
+            "backemf",
+            "staircase-30",
+            "staircase-70",
+            "grid-30",
+            "grid-70",
+        ];
+        let recs: Vec<Recording> = std::thread::scope(|s| {
+            let handles: Vec<_> = names.iter().map(|n| s.spawn(|| sim(n, ""))).collect();
+            handles.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        let inputs: Vec<(&str, &Recording)> = names.iter().copied().zip(recs.iter()).collect();
+        calibration::calibrate_recordings(&motor, &inputs, &mut NoProgress)
+            .unwrap()
+            .model
+    })
+}
+
+fn diagnose(model: &CalibratedModel, rec: &Recording, name: &str) -> Diagnosis {
+    let segs = detect(rec, model, &config());
+    let input = DiagnosisInput {
+        name,
+        recording: rec,
+        segments: &segs,
+    };
+    diagnosis::diagnose_quiet(model, &config(), &[input], &DiagnosisOptions::default()).unwrap()
+}
+
+/// (RMS, max |e|) of the estimator with `model` over the steady samples of `rec`.
+fn held_out(model: &CalibratedModel, rec: &Recording) -> (f64, f64) {
+    let segs = detect(rec, model, &config());
+    let s = score(model, &setup(), rec, Path::new("held-out"), &segs)
+        .unwrap()
+        .unwrap();
+    assert!(s.all.coverage > 0.9, "coverage {:.3}", s.all.coverage);
+    (s.all.rms_c, s.all.max_abs_c)
+}
+
+/// Diagnose `scenario` (seed 42) and check the named effect on a separate recording
+/// (seed 43 with `held_out_overrides`).
+fn closes_the_loop(scenario: &str, held_out_overrides: &str, effect: &str, channel: &str) {
+    let base = model();
+    let rec = sim(scenario, "");
+    let d = diagnose(base, &rec, scenario);
+    let e = d.effect.as_ref().unwrap_or_else(|| {
+        panic!(
+            "{scenario}: no effect found; best {} ({})",
+            d.candidates[0].name, d.candidates[0].verdict
+        )
+    });
+    println!(
+        "{scenario}: {} [{}]; {}; plausible {:?}",
+        e.name,
+        e.terms
+            .iter()
+            .map(|t| t.describe())
+            .collect::<Vec<_>>()
+            .join("; "),
+        e.plausibility.implied,
+        e.plausibility.plausible
+    );
+    assert_eq!(e.name, effect, "{scenario}");
+    assert_eq!(e.channels, vec![channel.to_string()], "{scenario}");
+    assert_eq!(
+        e.plausibility.plausible,
+        Some(true),
+        "{}",
+        e.plausibility.implied
+    );
+    assert!(
+        d.after.max_abs_c < d.before.max_abs_c,
+        "{:?} {:?}",
+        d.before,
+        d.after
+    );
+
+    let separate = sim(scenario, &format!("seed = 43\n{held_out_overrides}"));
+    let (rms0, max0) = held_out(base, &separate);
+    let (rms1, max1) = held_out(&d.model, &separate);
+    println!(
+        "{scenario}, separate held-out recording: RMS {rms0:.2} → {rms1:.2} °C, max |e| {max0:.2} → {max1:.2} °C ({:.1}×)",
+        max0 / max1
+    );
+    assert!(
+        max1 * 3.0 <= max0,
+        "{scenario}: max {max0:.2} → {max1:.2} °C"
+    );
+    assert!(max1 <= 3.0, "{scenario}: max {max1:.2} °C after");
+    assert!(rms1 < rms0);
+}
+
+#[test]
+#[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
+fn dead_time_following_the_dc_link_voltage() {
+    closes_the_loop("validate-vdc", "", "dead_time_vdc", "vdc_v");
+}
+
+#[test]
+#[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
+fn resistance_following_the_winding_temperature() {
+    // Another winding profile, and a cooler coolant so that the magnet stays within
+    // reach of the 70 °C table (beyond it the flux's own curvature dominates).
+    closes_the_loop(
+        "validate-winding",
+        "[thermal]\nwinding_c = { points = [[0, 30], [15, 140], [30, 40], [45, 140], [60, 40], [81, 120]] }\ncoolant_c = { points = [[0, 25], [60, 45]] }",
+        "ra_winding",
+        "t_winding_c",
+    );
+}
+
+#[test]
+#[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
+fn dead_time_following_the_switching_frequency() {
+    closes_the_loop("validate-fsw", "", "dead_time_fsw", "f_sw_hz");
+}
+
+#[test]
+#[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
+fn device_drop_following_the_heatsink_temperature() {
+    closes_the_loop(
+        "validate-heatsink",
+        "",
+        "device_drop_heatsink",
+        "t_heatsink_c",
+    );
+}
+
+#[test]
+#[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
+fn nothing_is_added_without_an_extra_effect() {
+    let base = model();
+    let rec = sim("validate-varying", "");
+    let d = diagnose(base, &rec, "validate-varying");
+    assert!(
+        d.effect.is_none(),
+        "invented {:?}",
+        d.effect.as_ref().map(|e| &e.name)
+    );
+    assert_eq!(&d.model, base);
+    for c in d.candidates.iter().take(5) {
+        println!(
+            "validate-varying: {} {:.1} % — {}",
+            c.name,
+            100.0 * c.share,
+            c.verdict
+        );
+    }
+}
+
+fn run(args: &[&str]) -> (bool, String, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pmtemp"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+#[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
+fn the_command_adds_the_effect_and_a_second_run_adds_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| -> PathBuf { dir.path().join(n) };
+    let s = |p: &PathBuf| p.display().to_string();
+    model().save(&p("tables.pmtt")).unwrap();
+    pmtemp_service::recording::write(&p("vdc.pmrec"), &sim("validate-vdc", "")).unwrap();
+    pmtemp_service::recording::write(&p("vdc-43.pmrec"), &sim("validate-vdc", "seed = 43"))
+        .unwrap();
+    let (ok, stdout, stderr) = run(&[
+        "diagnose",
+        "--tables",
+        &s(&p("tables.pmtt")),
+        "--data",
+        &s(&p("vdc.pmrec")),
+        "--holdout",
+        &s(&p("vdc-43.pmrec")),
+        "--out",
+        &s(&p("tables2.pmtt")),
+        "--report",
+        &s(&p("report")),
+        "--set",
+        "filter_time_constant_s=0.3",
+        "--json",
+    ]);
+    assert!(ok, "{stderr}");
+    let j: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(j["effect"]["name"], "dead_time_vdc", "{stdout}");
+    assert_eq!(j["effect"]["channels"], serde_json::json!(["vdc_v"]));
+    let c = j["effect"]["coefficients"]["vdc_v*dvq_dead_time"]
+        .as_f64()
+        .unwrap();
+    assert!(c > 0.0, "{c}");
+    let (b, a) = (&j["before"], &j["after"]);
+    assert!(a["max_abs_c"].as_f64().unwrap() * 3.0 <= b["max_abs_c"].as_f64().unwrap());
+    assert!(a["rms_c"].as_f64().unwrap() < b["rms_c"].as_f64().unwrap());
+    let h = &j["holdout"][0];
+    let (hb, ha) = (
+        h["before"]["max_abs_c"].as_f64().unwrap(),
+        h["after"]["max_abs_c"].as_f64().unwrap(),
+    );
+    assert!(ha * 3.0 <= hb && ha <= 3.0, "holdout max {hb} → {ha}");
+    // The table file carries the extension (format 2).
+    let extended = CalibratedModel::load(&p("tables2.pmtt")).unwrap();
+    assert_eq!(extended.extension.effects(), vec!["dead_time_vdc"]);
+    let bytes = std::fs::read(p("tables2.pmtt")).unwrap();
+    assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 2);
+    let md = std::fs::read_to_string(p("report").join("diagnosis.md")).unwrap();
+    assert!(md.contains("dead_time_vdc") && md.contains("residual_vs_vdc_v.svg"));
+    assert!(p("report").join("residual_vs_vdc_v.svg").exists());
+
+    // `pmtemp estimate` runs the same estimator with the extension.
+    let (ok, stdout, stderr) = run(&[
+        "estimate",
+        "--tables",
+        &s(&p("tables2.pmtt")),
+        "--data",
+        &s(&p("vdc-43.pmrec")),
+        "--out",
+        &s(&p("est.csv")),
+        "--set",
+        "filter_time_constant_s=0.3",
+        "--json",
+    ]);
+    assert!(ok, "{stderr}");
+    let e: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let max = e["stats"]["all"]["max_abs_c"].as_f64().unwrap();
+    assert!(
+        (max - ha).abs() < 1e-6,
+        "estimate {max} vs diagnose holdout {ha}"
+    );
+
+    // Diagnosing the extended model again: nothing left to add, the file is copied.
+    let (ok, stdout, stderr) = run(&[
+        "diagnose",
+        "--tables",
+        &s(&p("tables2.pmtt")),
+        "--data",
+        &s(&p("vdc.pmrec")),
+        "--out",
+        &s(&p("tables3.pmtt")),
+        "--set",
+        "filter_time_constant_s=0.3",
+        "--json",
+        "--quiet",
+    ]);
+    assert!(ok, "{stderr}");
+    let j: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert!(j["effect"].is_null(), "{}", j["effect"]);
+    assert_eq!(j["before"], j["after"]);
+    assert_eq!(
+        std::fs::read(p("tables3.pmtt")).unwrap(),
+        std::fs::read(p("tables2.pmtt")).unwrap()
+    );
+}

@@ -1,0 +1,308 @@
+//! Scenario files: parsing, errors that name the key, the built-ins, determinism and
+//! the recording `simulate` makes.
+
+use pmtemp_sim::{AUX_NAMES, Scenario, ScenarioError, Simulator, simulate};
+use std::path::Path;
+
+const MINIMAL: &str = "[[steps]]\nspeed_rpm = 1800\nhold_s = 0.1\n";
+
+fn err(text: &str) -> ScenarioError {
+    Scenario::from_toml_str(text).expect_err("should not parse")
+}
+
+#[test]
+fn a_minimal_scenario_is_the_default_motor() {
+    let s = Scenario::from_toml_str(MINIMAL).unwrap();
+    assert_eq!(s.motor, pmtemp_sim::MotorConfig::default());
+    assert_eq!(s.sample_rate_hz(), 10_000.0);
+    assert!((s.duration_s() - 0.1).abs() < 1e-12);
+    assert_eq!(Simulator::new(&s).unwrap().len(), 1000);
+}
+
+#[test]
+fn unknown_keys_are_named_with_their_table_and_line() {
+    let e = err(&format!("[motor]\npole_pairs = 4\nld_hh = 1e-4\n{MINIMAL}"));
+    let msg = e.to_string();
+    assert_eq!(e.key(), Some("motor.ld_hh"), "{msg}");
+    assert!(msg.contains("line 3") && msg.contains("ld_hh"), "{msg}");
+
+    let e = err(&format!("sample_rate = 1000\n{MINIMAL}"));
+    assert_eq!(e.key(), Some("sample_rate"), "{e}");
+
+    let e = err(&format!(
+        "{MINIMAL}[[steps]]\nspeed_rpm = 1\nhold_s = 1\nhols_s = 2\n"
+    ));
+    assert_eq!(e.key(), Some("steps[1].hols_s"), "{e}");
+    assert!(e.to_string().contains("line 7"), "{e}");
+
+    // Inside a signal table.
+    let e = err(&format!(
+        "[inverter]\nvdc_v = {{ value = 300, amplitude = 5 }}\n{MINIMAL}"
+    ));
+    assert!(e.key().unwrap().starts_with("inverter.vdc_v"), "{e}");
+    assert!(e.to_string().contains("amplitude"), "{e}");
+}
+
+#[test]
+fn wrong_types_and_syntax_errors_name_the_key() {
+    let e = err(&format!("[inverter]\ndead_time_s = \"1us\"\n{MINIMAL}"));
+    assert_eq!(e.key(), Some("inverter.dead_time_s"), "{e}");
+    assert!(e.to_string().contains("line 2"), "{e}");
+
+    let e = err("[[steps]]\nspeed_rpm = [1200, \"fast\"]\nhold_s = 1\n");
+    assert_eq!(e.key(), Some("steps[0].speed_rpm"), "{e}");
+
+    let e = err("[[steps]]\nspeed_rpm = 1200\n");
+    assert_eq!(e.key(), Some("steps[0]"), "{e}");
+    assert!(
+        e.to_string().contains("hold_s"),
+        "missing field is named: {e}"
+    );
+
+    let e = err("[thermal]\ntime_scale = = 2\n");
+    assert!(e.to_string().contains("line 2"), "{e}");
+}
+
+#[test]
+fn out_of_range_values_name_the_key() {
+    let cases = [
+        ("sample_rate_hz = 0\n", "sample_rate_hz"),
+        ("[motor]\nld_h = -1e-4\n", "motor.ld_h"),
+        ("[motor]\npole_pairs = 0\n", "motor.pole_pairs"),
+        ("[motor]\nlq_saturation = 1.5\n", "motor.lq_saturation"),
+        ("[control]\ncurrent_tau_s = 0\n", "control.current_tau_s"),
+        ("[thermal]\ntime_scale = 1e6\n", "thermal.time_scale"),
+        (
+            "[thermal]\nmagnet_c = { points = [[0, 20], [0, 30]] }\n",
+            "thermal.magnet_c.points[1]",
+        ),
+        (
+            "[inverter]\nvdc_v = { sine_amplitude = 5 }\n",
+            "inverter.vdc_v.sine_period_s",
+        ),
+        (
+            "[sensors]\ncurrent_noise_a = -1\n",
+            "sensors.current_noise_a",
+        ),
+        ("[effects]\nsensor_noise = -1\n", "effects.sensor_noise"),
+    ];
+    for (prefix, key) in cases {
+        let e = err(&format!("{prefix}{MINIMAL}"));
+        assert_eq!(e.key(), Some(key), "{prefix}: {e}");
+        assert!(e.to_string().contains(key), "{e}");
+    }
+    let e = err("[[steps]]\nspeed_rpm = 100\nhold_s = -1\n");
+    assert_eq!(e.key(), Some("steps[0].hold_s"), "{e}");
+    let e = err("[[steps]]\nspeed_rpm = []\nhold_s = 1\n");
+    assert_eq!(e.key(), Some("steps[0].speed_rpm"), "{e}");
+    let e = err("seed = 3\n");
+    assert_eq!(e.key(), Some("steps"), "{e}");
+}
+
+#[test]
+fn base_inherits_a_builtin_and_overrides_merge() {
+    let s = Scenario::from_toml_str(
+        "base = \"grid-30\"\nname = \"mine\"\nseed = 99\n[effects]\nvdc_dead_time = 0\n[inverter.vdc_v]\nsine_amplitude = 10\nsine_period_s = 2\n",
+    )
+    .unwrap();
+    let grid = Scenario::builtin("grid-30").unwrap();
+    assert_eq!(s.name, "mine");
+    assert_eq!(s.seed, 99);
+    assert_eq!(s.steps, grid.steps);
+    assert_eq!(s.effects.vdc_dead_time, 0.0);
+    assert_eq!(s.effects.ra_winding, grid.effects.ra_winding);
+    // The signal table merged key by key: the base's level stays.
+    assert_eq!(s.inverter.vdc_v.value, grid.inverter.vdc_v.value);
+    assert_eq!(s.inverter.vdc_v.sine_amplitude, 10.0);
+
+    let e = err("base = \"nope\"\n");
+    assert!(matches!(e, ScenarioError::UnknownBase { .. }));
+    assert!(
+        e.to_string().contains("grid-30"),
+        "lists the built-ins: {e}"
+    );
+
+    let e = err("base = \"grid-30\"\n[motor]\nflux = 1\n");
+    assert_eq!(e.key(), Some("motor.flux"), "{e}");
+
+    let o = grid
+        .with_overrides("effects.ra_winding = 0.5\nseed = 7")
+        .unwrap();
+    assert_eq!((o.effects.ra_winding, o.seed), (0.5, 7));
+    let e = grid.with_overrides("effects.ra_windin = 0.5").unwrap_err();
+    assert_eq!(e.key(), Some("effects.ra_windin"), "{e}");
+    let e = grid
+        .with_overrides("[[steps]]\nspeed_rpm = 1\nhold_s = -2\n")
+        .unwrap_err();
+    assert_eq!(e.key(), Some("steps[0].hold_s"), "{e}");
+}
+
+#[test]
+fn every_builtin_parses_round_trips_and_has_its_file() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+    let mut files: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .map(|p| p.file_stem().unwrap().to_string_lossy().into_owned())
+        .collect();
+    files.sort();
+    let mut names: Vec<String> = Scenario::builtin_names()
+        .iter()
+        .map(|n| n.to_string())
+        .collect();
+    names.sort();
+    assert_eq!(
+        files, names,
+        "sim/scenarios/*.toml and the built-ins are the same set"
+    );
+    for name in Scenario::builtin_names() {
+        let text = std::fs::read_to_string(dir.join(format!("{name}.toml"))).unwrap();
+        let from_file = Scenario::from_toml_str(&text).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let builtin = Scenario::builtin(name).unwrap();
+        assert_eq!(from_file, builtin, "{name}: file and built-in differ");
+        assert_eq!(builtin.name, *name, "the name key matches the file name");
+        assert!(
+            !builtin.description.is_empty(),
+            "{name} says what it is for"
+        );
+        assert_eq!(
+            builtin.with_overrides("").unwrap(),
+            builtin,
+            "{name} round-trips"
+        );
+        Simulator::new(&builtin).unwrap_or_else(|e| panic!("{name}: {e}"));
+    }
+    assert!(Scenario::builtin("no-such").is_none());
+}
+
+#[test]
+fn builtins_hold_steps_long_enough_and_stay_in_range() {
+    for name in Scenario::builtin_names() {
+        let s = Scenario::builtin(name).unwrap();
+        let tau = s.control.current_tau_s;
+        for st in s.expand_steps() {
+            assert!(
+                st.hold_s >= 100.0 * tau,
+                "{name}: {st:?} too short to settle"
+            );
+        }
+        assert!(s.duration_s() <= 120.0, "{name}: {} s", s.duration_s());
+        let rows = s.duration_s() * s.sample_rate_hz();
+        assert!(rows <= 1.0e6, "{name}: {rows} rows");
+    }
+    // Stage 1 really is at zero current over a temperature sweep.
+    let b = Scenario::builtin("backemf").unwrap();
+    assert!(
+        b.expand_steps()
+            .iter()
+            .all(|s| s.id_a == 0.0 && s.iq_a == 0.0)
+    );
+    // Staircases: the three sign conditions at four speeds.
+    let st = Scenario::builtin("staircase-30").unwrap().expand_steps();
+    assert!(st.iter().any(|s| s.id_a < 0.0 && s.iq_a == 0.0));
+    assert!(st.iter().any(|s| s.id_a == 0.0 && s.iq_a > 0.0));
+    assert!(st.iter().any(|s| s.id_a == 0.0 && s.iq_a < 0.0));
+    assert!(st.iter().all(|s| s.id_a == 0.0 || s.iq_a == 0.0));
+    // Grids include id != 0 and iq != 0.
+    let g = Scenario::builtin("grid-70").unwrap().expand_steps();
+    assert!(g.iter().filter(|s| s.id_a != 0.0 && s.iq_a != 0.0).count() > 100);
+}
+
+#[test]
+fn validation_and_demo_temperatures_go_where_their_docs_say() {
+    let peak = |name: &str| {
+        let sim = Simulator::new(&Scenario::builtin(name).unwrap()).unwrap();
+        let mut first = None;
+        let mut max = f64::NEG_INFINITY;
+        let mut t_past_110 = None;
+        for x in sim {
+            first.get_or_insert(x.truth.t_magnet_c);
+            max = max.max(x.truth.t_magnet_c);
+            if x.truth.t_magnet_c > 110.0 && t_past_110.is_none() {
+                t_past_110 = Some(x.t_s);
+            }
+        }
+        (first.unwrap(), max, t_past_110)
+    };
+    let (start, max, _) = peak("validate-varying");
+    assert!(
+        (start - 30.0).abs() < 1.0 && (80.0..100.0).contains(&max),
+        "{start} -> {max}"
+    );
+    let (start, _, past) = peak("demo-heatup");
+    eprintln!("demo-heatup passes 110 degC at {past:?} s");
+    assert!((start - 40.0).abs() < 1.0);
+    assert!(
+        past.is_some_and(|t| (25.0..40.0).contains(&t)),
+        "demo passes 110 degC in time, not at once: {past:?}"
+    );
+}
+
+#[test]
+fn same_seed_same_data_other_seed_other_noise_same_truth() {
+    let s = Scenario::builtin("staircase-30").unwrap();
+    let a: Vec<_> = Simulator::new(&s).unwrap().take(20_000).collect();
+    let b: Vec<_> = Simulator::new(&s).unwrap().take(20_000).collect();
+    assert_eq!(a, b);
+    let s2 = s.with_overrides("seed = 1234").unwrap();
+    let c: Vec<_> = Simulator::new(&s2).unwrap().take(20_000).collect();
+    assert_ne!(a[100].sample.iq_a, c[100].sample.iq_a);
+    // The scripted magnet temperature wanders by seed; the currents do not.
+    assert!(a.iter().zip(&c).all(|(x, y)| x.truth.iq_a == y.truth.iq_a));
+}
+
+#[test]
+fn shuffled_steps_depend_on_the_seed_only() {
+    let s = Scenario::builtin("validate-varying").unwrap();
+    let a = s.expand_steps();
+    assert_eq!(a, s.expand_steps());
+    let b = s.with_overrides("seed = 5").unwrap().expand_steps();
+    assert_ne!(a, b);
+    let key = |v: &[pmtemp_sim::Step]| {
+        let mut k: Vec<(i64, i64, i64)> = v
+            .iter()
+            .map(|s| (s.speed_rpm as i64, s.id_a as i64, s.iq_a as i64))
+            .collect();
+        k.sort();
+        k
+    };
+    assert_eq!(key(&a), key(&b), "same set of operating points");
+}
+
+#[test]
+fn simulate_fills_every_channel_and_the_metadata() {
+    let s = Scenario::from_toml_str(
+        "name = \"tiny\"\nseed = 5\nsample_rate_hz = 2000\n[effects]\nra_winding = 0\n[[steps]]\nspeed_rpm = [1200, 2400]\niq_a = 50\nhold_s = 0.2\nspeed_ramp_s = 0.1\n",
+    )
+    .unwrap();
+    let r = simulate(&s).unwrap();
+    assert_eq!(r.len(), 1000);
+    r.check_lengths().unwrap();
+    for name in [
+        "id_ref_a",
+        "iq_ref_a",
+        "theta_e_rad",
+        "vdc_v",
+        "t_magnet_c",
+        "t_winding_c",
+        "t_coolant_c",
+    ] {
+        assert!(r.channel(name).is_some(), "{name}");
+    }
+    for name in AUX_NAMES {
+        assert_eq!(r.channel(name).unwrap().len(), 1000, "{name}");
+    }
+    assert_eq!(r.metadata("scenario"), Some("tiny"));
+    assert_eq!(r.metadata("seed"), Some("5"));
+    assert_eq!(r.metadata("pole_pairs"), Some("4"));
+    assert_eq!(r.metadata("sample_rate_hz"), Some("2000"));
+    let effects = r.metadata("effects").unwrap();
+    assert!(
+        effects.contains("vdc_dead_time:1") && !effects.contains("ra_winding"),
+        "{effects}"
+    );
+    assert!((r.t_s[1] - r.t_s[0] - 0.0005).abs() < 1e-12);
+    let w_last = *r.omega_e_rad_s.last().unwrap();
+    assert!((w_last - 2400.0 * 4.0 * std::f64::consts::TAU / 60.0).abs() < 1.0);
+}
