@@ -4,12 +4,50 @@
 //! the cargo-fuzz targets in `fuzz/` search the same space for longer, and what they
 //! find is pinned below as a regression case.
 
+use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use pmtemp_service::recording::binary::{read_binary, write_binary};
 use pmtemp_service::recording::csv_io::read_csv;
 use pmtemp_service::recording::{ColumnMap, ReadOptions};
 use proptest::prelude::*;
+
+/// Records the largest single allocation, so that a test can show that a reader's memory
+/// follows the input, not the sizes a damaged header claims.
+struct LargestAllocation;
+
+static LARGEST: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: forwards to the system allocator unchanged; only records sizes.
+unsafe impl GlobalAlloc for LargestAllocation {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        LARGEST.fetch_max(layout.size(), Ordering::Relaxed);
+        // SAFETY: same contract as ours.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as ours.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        LARGEST.fetch_max(layout.size(), Ordering::Relaxed);
+        // SAFETY: same contract as ours.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        LARGEST.fetch_max(new_size, Ordering::Relaxed);
+        // SAFETY: same contract as ours.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: LargestAllocation = LargestAllocation;
+
+/// The allocation tests take turns (the record is global); the proptests running beside
+/// them allocate only small buffers.
+static ALLOCATION_TESTS: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// The option sets of the fuzz targets (`fuzz/src/lib.rs`).
 fn option_sets() -> Vec<ReadOptions> {
@@ -261,4 +299,82 @@ fn the_crc_repair_makes_damage_reach_the_value_checks() {
     fix_pmrec_crcs(&mut b);
     let e = read_binary(b.as_slice(), Path::new("x.pmrec"), &ReadOptions::default()).unwrap_err();
     assert!(!e.to_string().contains("CRC"), "{e}");
+}
+
+/// A `.pmrec` header of `n_cols` columns (the required ones, then auxiliary ones) with a
+/// correct CRC; `header_len_claim` replaces the true header length when given.
+fn pmrec_header(block_rows: u32, n_cols: usize, header_len_claim: Option<u32>) -> Vec<u8> {
+    let required = [
+        "t_s",
+        "id_a",
+        "iq_a",
+        "vd_ref_v",
+        "vq_ref_v",
+        "omega_e_rad_s",
+    ];
+    let mut body = block_rows.to_le_bytes().to_vec();
+    body.extend_from_slice(&0u32.to_le_bytes()); // no metadata
+    body.extend_from_slice(&(n_cols as u32).to_le_bytes());
+    for k in 0..n_cols {
+        let name = required
+            .get(k)
+            .map_or_else(|| format!("aux{k}"), |s| s.to_string());
+        body.extend_from_slice(&(name.len() as u32).to_le_bytes());
+        body.extend_from_slice(name.as_bytes());
+    }
+    let mut out = b"PMTEMPRC".to_vec();
+    out.extend_from_slice(&1u32.to_le_bytes());
+    out.extend_from_slice(&header_len_claim.unwrap_or(body.len() as u32).to_le_bytes());
+    let crc = crc32fast::hash(&body);
+    out.extend_from_slice(&body);
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
+}
+
+/// Found by the `recording_pmrec_crc` fuzz target (its RSS grew to 600 MB on inputs of a
+/// few hundred bytes): a block header may claim up to 1 GiB of data, and the reader
+/// allocated all of it before finding the file cut short. Memory must follow the input.
+#[test]
+fn a_huge_claimed_block_in_a_short_file_is_refused_without_allocating_it() {
+    // 2^20 rows × 128 columns × 8 bytes = 1 GiB, the largest block the format allows.
+    let mut b = pmrec_header(1 << 20, 128, None);
+    b.extend_from_slice(&(1u32 << 20).to_le_bytes());
+    b.extend_from_slice(&0u64.to_le_bytes());
+    b.extend_from_slice(&[0u8; 64]);
+    let _turn = ALLOCATION_TESTS.lock().unwrap_or_else(|e| e.into_inner());
+    LARGEST.store(0, Ordering::Relaxed);
+    let e = read_binary(
+        b.as_slice(),
+        Path::new("huge.pmrec"),
+        &ReadOptions::default(),
+    )
+    .unwrap_err();
+    let largest = LARGEST.load(Ordering::Relaxed);
+    assert!(e.to_string().contains("truncated"), "{e}");
+    assert!(
+        largest < 64 << 20,
+        "reading {} bytes allocated {largest} bytes at once",
+        b.len()
+    );
+}
+
+/// The same for the header: its length field may claim 16 MiB.
+#[test]
+fn a_huge_claimed_header_in_a_short_file_is_refused_without_allocating_it() {
+    let b = pmrec_header(16, 6, Some(16 << 20));
+    let _turn = ALLOCATION_TESTS.lock().unwrap_or_else(|e| e.into_inner());
+    LARGEST.store(0, Ordering::Relaxed);
+    let e = read_binary(
+        b.as_slice(),
+        Path::new("huge.pmrec"),
+        &ReadOptions::default(),
+    )
+    .unwrap_err();
+    let largest = LARGEST.load(Ordering::Relaxed);
+    assert!(e.to_string().contains("truncated"), "{e}");
+    assert!(
+        largest < 1 << 20,
+        "reading {} bytes allocated {largest} bytes at once",
+        b.len()
+    );
 }

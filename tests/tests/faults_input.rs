@@ -152,6 +152,14 @@ fn cases() -> Vec<Case> {
     ]
 }
 
+/// Set explicitly, so that the test knows when VALID may come back.
+const SETTLE_TIME_S: f64 = 1.0;
+
+/// Good samples (1 ms apart) that span the settling time.
+fn settle_samples() -> usize {
+    (SETTLE_TIME_S * 1000.0) as usize
+}
+
 #[test]
 fn bad_samples_are_counted_never_valid_and_the_daemon_carries_on() {
     let _turn = serial();
@@ -167,15 +175,15 @@ fn bad_samples_are_counted_never_valid_and_the_daemon_carries_on() {
         &ns,
         "builtin",
         "staleness_timeout_ms = 10000.0\nstatus_period_ms = 20.0",
-        "",
+        &format!("[drives.estimator]\nsettle_time_s = {SETTLE_TIME_S}"),
     );
     let mut d = serve(dir.path(), "daemon", &config, false);
     let mut obs = Observer::new(&ns, 0, false);
     obs.wait_daemon(&mut d, Duration::from_secs(20));
     let mut f = Feeder::new(&ns, obs, good);
 
-    // 4 s of synthetic time at 1 kHz: more than the 3 s settling time.
-    let warm = f.feed_good(&mut d, 4000);
+    // Synthetic time at 1 kHz, one second more than the settling time.
+    let warm = f.feed_good(&mut d, settle_samples() + 1000);
     assert!(
         warm.iter().any(|e| e.is_valid()),
         "good samples never gave a VALID estimate: last {:?}\n{}",
@@ -266,10 +274,13 @@ fn bad_samples_are_counted_never_valid_and_the_daemon_carries_on() {
     assert!(!got[1].is_valid(), "back from the future: {:?}", got[1]);
     assert_ne!(got[1].flags & flags::OUT_OF_ORDER, 0, "{:?}", got[1]);
     expected_invalid += 1; // the sample after the jump is out of order
-    let resettle = f.feed_good(&mut d, 2500);
+    let resettle = f.feed_good(&mut d, settle_samples() - 100);
+    let early = resettle.iter().position(|e| e.is_valid());
     assert!(
-        resettle.iter().all(|e| !e.is_valid()),
-        "VALID before the filter settled again"
+        early.is_none(),
+        "VALID {early:?} samples after a restarted filter: {:?}\n{}",
+        early.map(|k| (resettle[k.saturating_sub(1)], resettle[k])),
+        d.output()
     );
     f.feed_until_valid(&mut d, 2000, "after the future timestamp");
 

@@ -45,6 +45,26 @@ const MAX_HEADER_BYTES: u32 = 16 << 20;
 const MAX_COLUMNS: u32 = 4096;
 const MAX_BLOCK_BYTES: u64 = 1 << 30;
 
+/// Largest buffer reserved ahead of a block's data (a default block of 12 channels is
+/// 6 MB, so intact files still read a block with one allocation), and of a header.
+const MAX_BLOCK_PREALLOC_BYTES: usize = 8 << 20;
+const MAX_HEADER_PREALLOC_BYTES: usize = 64 << 10;
+
+/// Reads up to `len` bytes into `buf` (replacing its content), reserving at most
+/// `prealloc` bytes ahead; returns how many were read (short only at the end). The buffer
+/// grows as data arrive, so a damaged length field costs memory in proportion to the
+/// file, not to what it claims.
+fn read_claimed<R: Read>(
+    r: &mut R,
+    buf: &mut Vec<u8>,
+    len: usize,
+    prealloc: usize,
+) -> std::io::Result<usize> {
+    buf.clear();
+    buf.reserve(len.min(prealloc));
+    r.take(len as u64).read_to_end(buf)
+}
+
 /// Reads up to `buf.len()` bytes; returns how many were read (short only at the end).
 fn read_full<R: Read>(r: &mut R, buf: &mut [u8]) -> std::io::Result<usize> {
     let mut n = 0;
@@ -147,10 +167,11 @@ impl<R: Read> BinaryReader<R> {
                 message: format!("header length {header_len} bytes is implausible"),
             });
         }
-        let mut body = vec![0u8; header_len as usize + 4];
-        let n = read_full(&mut input, &mut body).map_err(io)?;
-        if n < body.len() {
-            return Err(truncated_header(body.len() as u64, n as u64));
+        let want = header_len as usize + 4;
+        let mut body = Vec::new();
+        let n = read_claimed(&mut input, &mut body, want, MAX_HEADER_PREALLOC_BYTES).map_err(io)?;
+        if n < want {
+            return Err(truncated_header(want as u64, n as u64));
         }
         let (body, crc) = body.split_at(header_len as usize);
         let crc = u32::from_le_bytes([crc[0], crc[1], crc[2], crc[3]]);
@@ -307,16 +328,22 @@ impl<R: Read> BinaryReader<R> {
             });
         }
         let data_len = rows as usize * n_cols * 8;
-        self.buf.resize(data_len + 4, 0);
-        let n = read_full(&mut self.input, &mut self.buf).map_err(io)?;
-        if n < self.buf.len() {
+        let want = data_len + 4;
+        let n = read_claimed(
+            &mut self.input,
+            &mut self.buf,
+            want,
+            MAX_BLOCK_PREALLOC_BYTES,
+        )
+        .map_err(io)?;
+        if n < want {
             return Err(RecordingError::Truncated {
                 path: path.clone(),
                 part: format!(
                     "block {block} (rows {}..{})",
                     expected_rows.start, expected_rows.end
                 ),
-                expected: self.buf.len() as u64,
+                expected: want as u64,
                 found: n as u64,
                 first_bad_row: self.rows,
             });
