@@ -34,7 +34,11 @@ fn model() -> CalibratedModel {
 #[test]
 fn settles_after_settle_time_of_valid_input() {
     let m = model();
-    let mut est = Estimator::new(m.clone(), EstimatorConfig::default()).unwrap();
+    let config = EstimatorConfig {
+        settle_time_s: 3.0,
+        ..EstimatorConfig::default()
+    };
+    let mut est = Estimator::new(m.clone(), config).unwrap();
     let s = analytic_sample(&m, 0, 900.0, -40.0, 35.0, 42.0);
     let first = est.step(&s);
     assert_eq!(first.flags, flags::SETTLING);
@@ -62,9 +66,11 @@ fn settles_after_settle_time_of_valid_input() {
     );
 }
 
+/// No settling, and a 1 s filter so the numbers below are round.
 fn quick() -> EstimatorConfig {
     EstimatorConfig {
         settle_time_s: 0.0,
+        filter_time_constant_s: 1.0,
         ..EstimatorConfig::default()
     }
 }
