@@ -47,6 +47,10 @@ extern "C" {
 #define PMTEMP_ERR_CONNECT (-3)
 #define PMTEMP_ERR_INCOMPATIBLE (-4)
 #define PMTEMP_ERR_PERMISSION (-5)
+/* The iceoryx2 registry directories (root, services, nodes) belong to another user than
+ * this one or root, or are writable by group/others: whoever controls them could plant
+ * fake estimates. The message names the directory, its owner uid and mode, and the fix. */
+#define PMTEMP_ERR_UNSAFE_REGISTRY (-6)
 #define PMTEMP_ERR_PANIC (-99)
 
 #define PMTEMP_AGE_UNKNOWN UINT64_MAX

@@ -32,6 +32,7 @@
 
 use crate::clock::monotonic_now_ns;
 use crate::reading::Reading;
+use crate::registry::{RegistryProblem, check_registry};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -118,6 +119,36 @@ pub enum ClientError {
     Permission { service: String },
     #[error("cannot open service {service}: {detail}")]
     Open { service: String, detail: String },
+    /// The iceoryx2 registry directory `dir` (root, service or node directory of the
+    /// iceoryx2 config in use) is controlled by someone who could plant fake services,
+    /// and so fake estimates (see [`crate::registry`]). `uid` and `mode` are what was
+    /// found (`None` when the directory could not be inspected, then `detail` says why).
+    #[error("{}", unsafe_registry_message(.dir, .uid, .mode, .problem, .detail))]
+    UnsafeRegistry {
+        dir: String,
+        uid: Option<u32>,
+        mode: Option<u32>,
+        problem: RegistryProblem,
+        detail: String,
+    },
+}
+
+fn unsafe_registry_message(
+    dir: &str,
+    uid: &Option<u32>,
+    mode: &Option<u32>,
+    problem: &RegistryProblem,
+    detail: &str,
+) -> String {
+    let found = match (uid, mode) {
+        (Some(uid), Some(mode)) => format!("owner uid {uid}, mode {mode:o}"),
+        _ => detail.to_string(),
+    };
+    format!(
+        "refusing the iceoryx2 directory {dir} ({found}): it {problem}, so someone else could \
+         plant fake pmtemp services (fake estimates for protection); {}",
+        crate::registry::remedy(problem, dir)
+    )
 }
 
 /// Counters of one client, for diagnostics.
@@ -280,7 +311,9 @@ impl Client {
     /// Succeeds when no daemon runs yet (readings are then [`Reading::NoEstimator`] until
     /// one starts). Fails on a bad config, when the iceoryx2 node cannot be created, and
     /// when the services exist but refuse this client (different message layout or
-    /// settings, no permission), because waiting would not cure those.
+    /// settings, no permission), because waiting would not cure those; and with
+    /// [`ClientError::UnsafeRegistry`] when the iceoryx2 registry directories belong to
+    /// another user (not root) or are writable by group or others.
     pub fn connect(drive_id: u32, config: &ClientConfig) -> Result<Client, ClientError> {
         if config.max_age.is_zero() {
             return Err(ClientError::InvalidConfig {
@@ -331,9 +364,15 @@ impl Client {
                         path: text.to_string(),
                         detail: format!("{e:?}"),
                     })?;
+                // Checked before the node exists: creating it already writes into the
+                // registry, and a planted one must not see this client at all.
+                check_registry(&iox_config)?;
                 builder.config(&iox_config).create::<ipc::Service>()
             }
-            None => builder.create::<ipc::Service>(),
+            None => {
+                check_registry(Config::global_config())?;
+                builder.create::<ipc::Service>()
+            }
         }
         .map_err(|e| ClientError::Node {
             detail: format!("{e:?}"),

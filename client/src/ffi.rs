@@ -30,6 +30,10 @@ pub const PMTEMP_ERR_CONNECT: i32 = -3;
 pub const PMTEMP_ERR_INCOMPATIBLE: i32 = -4;
 /// No permission to open the daemon's services.
 pub const PMTEMP_ERR_PERMISSION: i32 = -5;
+/// The iceoryx2 registry directories belong to another user (not root) or are writable
+/// by group or others: whoever controls them could plant fake estimates. The message
+/// names the directory, its owner and mode, and what to do.
+pub const PMTEMP_ERR_UNSAFE_REGISTRY: i32 = -6;
 /// A Rust panic was caught (a bug); the handle should be freed.
 pub const PMTEMP_ERR_PANIC: i32 = -99;
 
@@ -61,6 +65,7 @@ fn error_code(e: &ClientError) -> i32 {
         }
         ClientError::Incompatible { .. } => PMTEMP_ERR_INCOMPATIBLE,
         ClientError::Permission { .. } => PMTEMP_ERR_PERMISSION,
+        ClientError::UnsafeRegistry { .. } => PMTEMP_ERR_UNSAFE_REGISTRY,
         ClientError::Iceoryx2Config { .. }
         | ClientError::Node { .. }
         | ClientError::Open { .. } => PMTEMP_ERR_CONNECT,
@@ -264,3 +269,34 @@ const _: () = {
     assert!(std::mem::size_of::<PmtempReading>() == 120);
     assert!(std::mem::offset_of!(PmtempReading, estimate) == 16);
 };
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::registry::RegistryProblem;
+
+    #[test]
+    fn unsafe_registry_has_its_own_code() {
+        let e = ClientError::UnsafeRegistry {
+            dir: "/tmp/iceoryx2/".into(),
+            uid: Some(1000),
+            mode: Some(0o777),
+            problem: RegistryProblem::WritableByOthers,
+            detail: String::new(),
+        };
+        assert_eq!(error_code(&e), PMTEMP_ERR_UNSAFE_REGISTRY);
+        let codes = [
+            PMTEMP_ERR_NULL,
+            PMTEMP_ERR_ARGUMENT,
+            PMTEMP_ERR_CONNECT,
+            PMTEMP_ERR_INCOMPATIBLE,
+            PMTEMP_ERR_PERMISSION,
+            PMTEMP_ERR_UNSAFE_REGISTRY,
+            PMTEMP_ERR_PANIC,
+        ];
+        for (i, a) in codes.iter().enumerate() {
+            assert!(*a < 0);
+            assert!(codes[i + 1..].iter().all(|b| b != a), "code {a} used twice");
+        }
+    }
+}

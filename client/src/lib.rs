@@ -8,6 +8,8 @@
 //!   (event-driven), `status()`. See [`Reading`] for the freshness rules.
 //! * [`protection`]: warn / derate / trip thresholds with hysteresis, a derating factor,
 //!   and a fail-safe action when the reading is not fresh. Pure logic, no IPC.
+//! * [`registry`]: `connect` refuses an iceoryx2 registry another user could plant fake
+//!   services in ([`ClientError::UnsafeRegistry`]).
 //! * [`ffi`]: the same client for C (`include/pmtemp_client.h`, `libpmtemp_client.so`).
 //!
 //! ```no_run
@@ -64,8 +66,10 @@ pub mod ffi;
 pub mod flags;
 pub mod protection;
 pub mod reading;
+pub mod registry;
 
 pub use client::{Client, ClientConfig, ClientError, ClientStats};
 pub use flags::FlagNames;
 pub use pmtemp_shared::{DriveStatus, TemperatureEstimate};
 pub use reading::Reading;
+pub use registry::RegistryProblem;

@@ -228,3 +228,35 @@ fn a_c_program_reads_estimates_through_the_header() {
         "{stdout}"
     );
 }
+
+/// The header's status codes are the library's.
+#[test]
+fn header_status_codes_match_the_library() {
+    let header = std::fs::read_to_string(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("include/pmtemp_client.h"),
+    )
+    .unwrap();
+    let define = |name: &str| -> i32 {
+        let line = header
+            .lines()
+            .find(|l| l.split_whitespace().nth(1) == Some(name))
+            .unwrap_or_else(|| panic!("{name} not in the header"));
+        let value = line.split_whitespace().nth(2).unwrap();
+        value
+            .trim_matches(|c| c == '(' || c == ')')
+            .parse()
+            .unwrap()
+    };
+    for (name, code) in [
+        ("PMTEMP_OK", PMTEMP_OK),
+        ("PMTEMP_ERR_NULL", PMTEMP_ERR_NULL),
+        ("PMTEMP_ERR_ARGUMENT", PMTEMP_ERR_ARGUMENT),
+        ("PMTEMP_ERR_CONNECT", PMTEMP_ERR_CONNECT),
+        ("PMTEMP_ERR_INCOMPATIBLE", PMTEMP_ERR_INCOMPATIBLE),
+        ("PMTEMP_ERR_PERMISSION", PMTEMP_ERR_PERMISSION),
+        ("PMTEMP_ERR_UNSAFE_REGISTRY", PMTEMP_ERR_UNSAFE_REGISTRY),
+        ("PMTEMP_ERR_PANIC", PMTEMP_ERR_PANIC),
+    ] {
+        assert_eq!(define(name), code, "{name}");
+    }
+}

@@ -33,7 +33,10 @@
 //!    tables are smooth near their edges and the inverter model extrapolates. Only a
 //!    speed more than `speed_range_margin_rad_s` or a current more than
 //!    `current_range_margin_a` outside a table's grid makes the sample unusable. A raw
-//!    estimate outside `[min_plausible_temp_c, max_plausible_temp_c]` sets `BAD_INPUT`.
+//!    estimate outside `[min_plausible_temp_c, max_plausible_temp_c]` sets `BAD_INPUT`,
+//!    except under `TRANSIENT`: eq. (3) holds in the steady state only, so at a current
+//!    step the raw estimate is far off by nature (L·di/dt, the current controller's vq*
+//!    swing); the sample is then `TRANSIENT` alone and is not used either.
 //! 6. **Selection** among tables by [`SelectionMode`]: [`select_nearest`] (paper,
 //!    Fig. 6) or [`blend`] (continuous, width `blend_width_c`).
 //! 7. **Filter.** A usable raw value enters a first-order low-pass,
@@ -594,7 +597,14 @@ impl Estimator {
             sensitivity_with_inverses(p, inv_flux_beta, inv_omega, id_a, iq_a, raw_c)
                 .combine(sigma_dvq_v, &self.sigma_pct[set]);
 
-        if !(raw_c >= cfg.min_plausible_temp_c && raw_c <= cfg.max_plausible_temp_c) {
+        // Eq. (3) describes the steady state: it leaves out L·di/dt, and vq* swings while
+        // the current controller acts. A transient's raw estimate is therefore expected to
+        // be far off, hundreds of °C at a current step, and says nothing about the sample
+        // itself; it is TRANSIENT (and not used) only. Should the sample really be bad,
+        // the raw estimate stays implausible after the hold-off and is refused then.
+        // NaN has no such excuse.
+        let plausible = raw_c >= cfg.min_plausible_temp_c && raw_c <= cfg.max_plausible_temp_c;
+        if raw_c.is_nan() || (!plausible && flag_bits & flags::TRANSIENT == 0) {
             flag_bits |= flags::BAD_INPUT;
         }
 

@@ -31,6 +31,21 @@ use crate::ipc::{self, now_ns};
 /// why it is wider than the 3 °C calibration reaches offline.
 pub const DEMO_TOLERANCE_C: f64 = 8.0;
 
+/// How long the protection client holds its last fresh derating factor while estimates
+/// are not valid (`--fail-safe hold:<ms>`), before falling to 0.
+///
+/// The estimator gates every current and speed step as `TRANSIENT` (the steady-state
+/// eq. (3) does not hold while L·di/dt acts): with the default 0.2 s hold-off a current
+/// step is invalid for about 0.23 s, a speed ramp of `demo-heatup` for about 0.7 s
+/// (measured offline: `pmtemp simulate --scenario demo-heatup`, then `pmtemp estimate
+/// --tables builtin`). A hold shorter than that, 200 ms say, would expire inside every
+/// step and drop the factor to 0, i.e. trip the drive at each load change, although the
+/// magnet (minutes of thermal time constant, at most 1.5 K/s here) cannot have changed
+/// by more than a degree or two. 1 s rides through every transient of the scenario with
+/// margin for the 100 ms freshness limit, and still drops the factor promptly when the
+/// estimate is really lost (a dead producer or daemon).
+const FAIL_SAFE_HOLD_MS: u64 = 1000;
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Simulation scenario the producer runs (built-in name or TOML file).
@@ -404,10 +419,10 @@ fn run_pipeline(
             args.derate_c.to_string(),
             s("--trip-c"),
             args.trip_c.to_string(),
-            // Short invalid stretches (current and speed steps) hold the last factor; a
-            // longer loss of the estimate (a dead producer) drops it to 0.
+            // Transients hold the last factor, a real loss of the estimate drops it to
+            // 0: see FAIL_SAFE_HOLD_MS.
             s("--fail-safe"),
-            s("hold:1000"),
+            format!("hold:{FAIL_SAFE_HOLD_MS}"),
             s("--max-age-ms"),
             s("100"),
             s("--print-every-ms"),
@@ -450,8 +465,11 @@ fn run_pipeline(
 
     println!(
         "protection: warn {} °C, derate {} °C, trip {} °C; fail-safe: hold the last factor \
-         for 1 s, then 0\n",
-        args.warn_c, args.derate_c, args.trip_c
+         for {} s, then 0\n",
+        args.warn_c,
+        args.derate_c,
+        args.trip_c,
+        FAIL_SAFE_HOLD_MS as f64 / 1000.0
     );
     println!(
         "{:>6}  {:>12}  {:>12}  {:>7}  {:<28}  protection",

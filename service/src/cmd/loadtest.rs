@@ -21,6 +21,7 @@ use anyhow::{Context, Result, bail};
 use crate::loadtest::report::{self, Machine, Summary};
 use crate::loadtest::subscriber::{self, SubscriberOptions};
 use crate::loadtest::{self as lt, DaemonWait, RunResult, RunSpec, Settings, SubscriberMode};
+use crate::producer::NotifyMode;
 use crate::rt::RtOptions;
 use crate::transport::Transport;
 
@@ -92,8 +93,10 @@ pub struct Args {
     /// Write loadtest.md, loadtest.json and the SVG figures into this directory.
     #[arg(long)]
     pub report: Option<PathBuf>,
-    /// SCHED_FIFO (and locked memory) for all three: producer at P+2, daemon P+1,
-    /// subscriber P. Without privileges each logs a warning and runs normally.
+    /// SCHED_FIFO (and locked memory) for all three, downstream first: producer at P,
+    /// daemon P+1, subscriber P+2, so that each stage preempts the one feeding it as soon
+    /// as it has work (a producer's catch-up burst cannot hold back the daemon on a shared
+    /// CPU). Without privileges each logs a warning and runs normally.
     #[arg(long)]
     pub rt_priority: Option<u8>,
     /// CPUs of producer, daemon and subscriber, e.g. `0,1,0`.
@@ -106,6 +109,14 @@ pub struct Args {
     /// The producer spins this long before each deadline instead of sleeping, µs.
     #[arg(long)]
     pub producer_spin_us: Option<f64>,
+    /// When the producer notifies an event-driven daemon: once per wake-up (`batch`, at
+    /// most 16 samples per notification) or after every sample.
+    #[arg(long, value_enum, default_value = "batch")]
+    pub producer_notify: NotifyMode,
+    /// Seconds of each machine-floor probe before the runs (freezes of each CPU, and a
+    /// reference sleeper at the rate); 0 skips them.
+    #[arg(long, default_value_t = 3.0)]
+    pub floor_s: f64,
     /// Period of the cyclic subscriber, µs.
     #[arg(long, default_value_t = 1000.0)]
     pub cyclic_period_us: f64,
@@ -206,7 +217,7 @@ fn orchestrate(args: &Args) -> Result<()> {
     if let Some(p) = args.rt_priority
         && !(1..=97).contains(&p)
     {
-        bail!("--rt-priority {p}: must be 1..=97 (the producer runs at P+2)");
+        bail!("--rt-priority {p}: must be 1..=97 (the subscriber runs at P+2)");
     }
     let transports: Vec<Transport> = match args.transport {
         TransportChoice::Iceoryx2 => vec![Transport::Iceoryx2],
@@ -265,8 +276,40 @@ fn orchestrate(args: &Args) -> Result<()> {
         cpus: cpus(args)?,
         wake_ahead_us: args.wake_ahead_us.max(0.0),
         producer_spin_us: args.producer_spin_us,
+        producer_notify: match args.producer_notify {
+            NotifyMode::None => bail!(
+                "--producer-notify none would leave an event-driven daemon waiting forever; \
+                 use every or batch"
+            ),
+            n => n,
+        },
         cyclic_period_us: args.cyclic_period_us,
     };
+    let floor = (args.floor_s > 0.0).then(|| {
+        // On the CPU the event runs' producer uses, at its priority.
+        let cpu = match settings.cpus {
+            Some(c) => c[0],
+            None => lt::default_layout(
+                DaemonWait::Event,
+                std::thread::available_parallelism().map_or(1, |n| n.get()),
+            )[0],
+        };
+        eprintln!("probing the machine floor ({} s per probe)", args.floor_s);
+        let f = lt::floor::measure(args.floor_s, args.rate, cpu, args.rt_priority);
+        eprintln!(
+            "floor: frozen {} % of the time; reference sleeper at {} Hz misses {:.3} % of \
+             its deadlines, {:.1} µs CPU per wake-up",
+            f.cpus
+                .iter()
+                .map(|c| format!("{:.2}", c.frozen_pct))
+                .collect::<Vec<_>>()
+                .join("/"),
+            args.rate,
+            f.sleeper.miss_pct,
+            f.sleeper.cpu_us_per_wakeup
+        );
+        f
+    });
     let command = std::env::args()
         .map(|a| if a.contains(' ') { format!("'{a}'") } else { a })
         .collect::<Vec<_>>()
@@ -336,6 +379,7 @@ fn orchestrate(args: &Args) -> Result<()> {
         runs,
         sweeps,
         failures,
+        floor,
     );
     let md = report::markdown(&summary);
     if let Some(dir) = &args.report {

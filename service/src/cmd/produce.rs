@@ -38,14 +38,16 @@ pub struct Args {
     /// Stop after this many seconds of publishing.
     #[arg(long)]
     pub duration: Option<f64>,
-    /// Notify `sample_events` after every sample (event-driven daemon) or never.
-    #[arg(long, value_enum, default_value = "every")]
+    /// When to notify `sample_events` (event-driven daemons wait for it): once per
+    /// wake-up (`batch`), after every sample, or never (polling daemons).
+    #[arg(long, value_enum, default_value = "batch")]
     pub notify: NotifyMode,
     /// Spin this long before each deadline instead of sleeping (lower jitter, more CPU).
     #[arg(long, default_value_t = 0.0)]
     pub spin_us: f64,
     /// A stall longer than this moves the schedule forward instead of catching up with a
-    /// burst (the default keeps a burst well within a subscriber's 1024-sample buffer).
+    /// burst (the default keeps a 20 kHz burst well within the daemon's sample buffer,
+    /// `qos::SAMPLE_BUFFER`).
     #[arg(long, default_value_t = 20.0)]
     pub max_catch_up_ms: f64,
     /// Crash on purpose (SIGKILL itself) after this many samples; for fault tests.

@@ -9,7 +9,7 @@
 //!
 //! | daemon wait | daemon config | producer |
 //! |---|---|---|
-//! | event | `wait = { strategy = "event" }` | `--notify every` |
+//! | event | `wait = { strategy = "event" }` | `--notify batch` |
 //! | poll | `wait = { strategy = "poll" }` | `--notify none` |
 //! | adaptive | `wait = { strategy = "adaptive", period_us, wake_ahead_us }` | `--notify none` |
 //!
@@ -22,6 +22,7 @@
 //!
 //! The orchestrator itself sleeps while a run is in progress.
 
+pub mod floor;
 pub mod procs;
 pub mod report;
 pub mod stats;
@@ -33,7 +34,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
-use crate::producer::ProducerSummary;
+use crate::producer::{NotifyMode, ProducerSummary};
 use crate::transport::Transport;
 use procs::Kid;
 use subscriber::SubscriberReport;
@@ -138,15 +139,44 @@ pub struct Settings {
     /// Each run gets a directory here (configuration, scenario, logs).
     pub work_dir: PathBuf,
     pub keep_logs: bool,
-    /// SCHED_FIFO: producer at this + 2, daemon + 1, subscriber + 0.
+    /// SCHED_FIFO: producer at this, daemon + 1, subscriber + 2 (downstream first).
     pub rt_priority: Option<u8>,
-    /// CPUs of producer, daemon and subscriber.
+    /// CPUs of producer, daemon and subscriber; `None`: [`default_layout`].
     pub cpus: Option<[usize; 3]>,
+    /// When the producer notifies an event-driven daemon.
+    pub producer_notify: NotifyMode,
     /// Adaptive strategies wake this long before the next sample is due.
     pub wake_ahead_us: f64,
     /// Producer spin before each deadline; `None`: 0 (sleep all the way).
     pub producer_spin_us: Option<f64>,
     pub cyclic_period_us: f64,
+}
+
+/// Where the three processes run when `--cpus` is not given, on a machine with `cpus`
+/// CPUs (at least two; with one, everything shares it).
+///
+/// Event-driven runs put the whole pipeline on the last CPU. Two reasons, both measured
+/// (docs/loadtest/RESULTS.md): a wake-up across CPUs costs an inter-processor interrupt,
+/// which on a virtual machine is an exit to the hypervisor on both sides, while a wake-up
+/// on the same CPU is a context switch; and a hypervisor that freezes vCPUs (this one
+/// does, for tens of ms) mostly freezes them together, but a pipeline split across
+/// vCPUs also sees one half frozen while the other publishes. The other CPU stays free
+/// for the rest of the system. A polling daemon cannot share a CPU with the producer
+/// feeding it (at its higher priority it would never let it run), so it gets the last
+/// CPU alone and producer and subscriber share the first.
+pub fn default_layout(wait: DaemonWait, cpus: usize) -> [usize; 3] {
+    let last = cpus.saturating_sub(1);
+    match wait {
+        DaemonWait::Event => [last, last, last],
+        DaemonWait::Poll | DaemonWait::Adaptive => [0, last, 0],
+    }
+}
+
+fn layout(spec: &RunSpec, settings: &Settings) -> [usize; 3] {
+    settings.cpus.unwrap_or_else(|| {
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        default_layout(spec.wait, cpus)
+    })
 }
 
 /// CPU use over the run, percent of one core.
@@ -164,6 +194,10 @@ pub struct CpuUsage {
 pub struct RunResult {
     pub spec: RunSpec,
     pub label: String,
+    /// CPUs of producer, daemon and subscriber.
+    pub cpus: [usize; 3],
+    /// The producer's `--notify` (event-driven daemons only).
+    pub producer_notify: Option<NotifyMode>,
     pub producer: ProducerSummary,
     pub subscriber: SubscriberReport,
     pub cpu: CpuUsage,
@@ -217,7 +251,7 @@ fn wake_ahead_us(settings: &Settings, rate_hz: f64) -> f64 {
     settings.wake_ahead_us.clamp(0.0, 0.5 * 1e6 / rate_hz)
 }
 
-fn config_toml(namespace: &str, spec: &RunSpec, settings: &Settings) -> String {
+fn config_toml(namespace: &str, spec: &RunSpec, settings: &Settings, cpus: [usize; 3]) -> String {
     let mut rt = String::new();
     if let Some(p) = settings.rt_priority {
         rt.push_str(&format!(
@@ -225,9 +259,7 @@ fn config_toml(namespace: &str, spec: &RunSpec, settings: &Settings) -> String {
             p + 1
         ));
     }
-    if let Some(c) = settings.cpus {
-        rt.push_str(&format!("cpu_affinity = [{}]\n", c[1]));
-    }
+    rt.push_str(&format!("cpu_affinity = [{}]\n", cpus[1]));
     format!(
         "# written by `pmtemp loadtest`\nnamespace = \"{namespace}\"\nlog_level = \"warn\"\n\
          publish_decimation = 1\n{}\n\n[rt]\n{rt}\n[[drives]]\nid = 0\ntables = \"builtin\"\n",
@@ -293,7 +325,9 @@ pub fn run_one(spec: &RunSpec, settings: &Settings, index: usize) -> Result<RunR
 fn run_in(spec: &RunSpec, settings: &Settings, namespace: &str, dir: &Path) -> Result<RunResult> {
     let load_before = load_average();
     let config = dir.join("pmtemp.toml");
-    std::fs::write(&config, config_toml(namespace, spec, settings))?;
+    let cpus = layout(spec, settings);
+    let notify = (spec.wait == DaemonWait::Event).then_some(settings.producer_notify);
+    std::fs::write(&config, config_toml(namespace, spec, settings, cpus))?;
     let scenario = dir.join("scenario.toml");
     std::fs::write(&scenario, scenario_toml(spec.rate_hz, spec.duration_s))?;
     let exe = &settings.exe;
@@ -333,11 +367,9 @@ fn run_in(spec: &RunSpec, settings: &Settings, namespace: &str, dir: &Path) -> R
         sub_out.display().to_string(),
     ];
     if let Some(p) = settings.rt_priority {
-        sub_args.extend([s("--rt-priority"), s(p)]);
+        sub_args.extend([s("--rt-priority"), s(p + 2)]);
     }
-    if let Some(c) = settings.cpus {
-        sub_args.extend([s("--cpus"), format!("{},{},{}", c[0], c[1], c[2])]);
-    }
+    sub_args.extend([s("--cpus"), format!("{},{},{}", cpus[0], cpus[1], cpus[2])]);
     let mut sub = Kid::spawn("subscriber", exe, &sub_args, dir)?;
     let ready_by = Instant::now() + Duration::from_secs(20);
     while !sub.stdout().contains("READY") {
@@ -366,10 +398,10 @@ fn run_in(spec: &RunSpec, settings: &Settings, namespace: &str, dir: &Path) -> R
         s("--duration"),
         s(spec.duration_s),
         s("--notify"),
-        s(if spec.wait == DaemonWait::Event {
-            "every"
-        } else {
-            "none"
+        s(match notify.unwrap_or(NotifyMode::None) {
+            NotifyMode::Every => "every",
+            NotifyMode::Batch => "batch",
+            NotifyMode::None => "none",
         }),
         s("--wait-for-subscribers"),
         s(1),
@@ -384,11 +416,9 @@ fn run_in(spec: &RunSpec, settings: &Settings, namespace: &str, dir: &Path) -> R
         prod_args.extend([s("--spin-us"), s(spin)]);
     }
     if let Some(p) = settings.rt_priority {
-        prod_args.extend([s("--rt-priority"), s(p + 2), s("--lock-memory")]);
+        prod_args.extend([s("--rt-priority"), s(p), s("--lock-memory")]);
     }
-    if let Some(c) = settings.cpus {
-        prod_args.extend([s("--cpu"), s(c[0])]);
-    }
+    prod_args.extend([s("--cpu"), s(cpus[0])]);
     let daemon_cpu0 = daemon.cpu_seconds().unwrap_or(0.0);
     let sub_cpu0 = sub.cpu_seconds().unwrap_or(0.0);
     let t0 = Instant::now();
@@ -444,6 +474,7 @@ fn run_in(spec: &RunSpec, settings: &Settings, namespace: &str, dir: &Path) -> R
 
     Ok(evaluate(
         spec,
+        (cpus, notify),
         summary,
         report,
         CpuUsage {
@@ -460,6 +491,7 @@ fn run_in(spec: &RunSpec, settings: &Settings, namespace: &str, dir: &Path) -> R
 /// Loss and verdicts from the three processes' reports.
 fn evaluate(
     spec: &RunSpec,
+    (cpus, producer_notify): ([usize; 3], Option<NotifyMode>),
     producer: ProducerSummary,
     subscriber: SubscriberReport,
     cpu: CpuUsage,
@@ -492,6 +524,8 @@ fn evaluate(
     RunResult {
         spec: *spec,
         label: spec.label(),
+        cpus,
+        producer_notify,
         sustained: zero_loss && kept_rate && producer.send_errors == 0,
         producer,
         subscriber,
@@ -564,6 +598,7 @@ mod tests {
             keep_logs: false,
             rt_priority: Some(40),
             cpus: Some([0, 1, 0]),
+            producer_notify: NotifyMode::Batch,
             wake_ahead_us: 15.0,
             producer_spin_us: None,
             cyclic_period_us: 1000.0,
@@ -584,7 +619,7 @@ mod tests {
     fn generated_config_and_scenario_are_accepted_by_their_parsers() {
         for wait in DaemonWait::ALL {
             for rate in [1e3, 2e4, 1e6] {
-                let text = config_toml("lt1-0", &spec(wait, rate), &settings());
+                let text = config_toml("lt1-0", &spec(wait, rate), &settings(), [0, 1, 0]);
                 let c = crate::daemon::config::Config::from_toml_str(&text, Path::new("x.toml"))
                     .unwrap_or_else(|e| panic!("{text}\n{e}"));
                 assert_eq!(c.rt.sched_fifo_priority, Some(41));
@@ -620,12 +655,28 @@ mod tests {
         };
         let cpu = CpuUsage::default();
         let s = spec(DaemonWait::Event, 2e4);
-        let r = evaluate(&s, producer.clone(), sub.clone(), cpu, 0.0, 0.0);
+        let r = evaluate(
+            &s,
+            ([0, 0, 0], None),
+            producer.clone(),
+            sub.clone(),
+            cpu,
+            0.0,
+            0.0,
+        );
         assert!(r.zero_loss && r.sustained);
         assert!((r.deadline_miss_pct - 0.1).abs() < 1e-12);
         assert!((r.achieved_rate_hz - 2e4).abs() < 1e-6);
         sub.unique_samples = 990;
-        let r = evaluate(&s, producer.clone(), sub.clone(), cpu, 0.0, 0.0);
+        let r = evaluate(
+            &s,
+            ([0, 0, 0], None),
+            producer.clone(),
+            sub.clone(),
+            cpu,
+            0.0,
+            0.0,
+        );
         assert_eq!(r.missing_at_subscriber, 10);
         assert!(!r.zero_loss);
         // The cyclic subscriber only wants the newest estimate.
@@ -633,12 +684,23 @@ mod tests {
             subscriber: SubscriberMode::Cyclic,
             ..s
         };
-        assert!(evaluate(&cyc, producer.clone(), sub.clone(), cpu, 0.0, 0.0).zero_loss);
+        assert!(
+            evaluate(
+                &cyc,
+                ([0, 0, 0], None),
+                producer.clone(),
+                sub.clone(),
+                cpu,
+                0.0,
+                0.0
+            )
+            .zero_loss
+        );
         sub.daemon = Some(subscriber::DaemonCounters {
             samples_in: 997,
             ..Default::default()
         });
-        let r = evaluate(&cyc, producer, sub, cpu, 0.0, 0.0);
+        let r = evaluate(&cyc, ([0, 0, 0], None), producer, sub, cpu, 0.0, 0.0);
         assert_eq!(r.lost_samples, 3);
         assert!(!r.zero_loss);
     }

@@ -8,8 +8,10 @@ use std::path::Path;
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::floor::FloorReport;
 use super::stats::LatencyStats;
 use super::{DaemonWait, RunResult, SubscriberMode, SweepResult, format_rate};
+use crate::producer::NotifyMode;
 use crate::transport::Transport;
 
 /// Where the numbers were taken.
@@ -89,6 +91,9 @@ pub struct Summary {
     pub sweeps: Vec<SweepResult>,
     /// Runs that could not be carried out, with the reason.
     pub failures: Vec<String>,
+    /// The machine's own floor, probed before the runs (`--floor-s 0`: not probed).
+    #[serde(default)]
+    pub floor: Option<FloorReport>,
 }
 
 impl Summary {
@@ -99,6 +104,7 @@ impl Summary {
         runs: Vec<RunResult>,
         sweeps: Vec<SweepResult>,
         failures: Vec<String>,
+        floor: Option<FloorReport>,
     ) -> Self {
         let ratios = ratios(&runs);
         Self {
@@ -109,6 +115,7 @@ impl Summary {
             ratios,
             sweeps,
             failures,
+            floor,
         }
     }
 
@@ -191,6 +198,50 @@ fn latency_cells(l: Option<&LatencyStats>) -> String {
 }
 
 /// The Markdown report.
+fn floor_markdown(m: &mut String, f: &FloorReport) {
+    let _ = writeln!(
+        m,
+        "Machine floor, probed for {} s before the runs (`loadtest::floor`): a thread \
+         spinning on each CPU (a gap is the CPU taken away from it: by the hypervisor, \
+         the kernel or other processes), and a reference sleeper that does nothing but \
+         sleep to absolute deadlines.\n",
+        f.probe_s
+    );
+    let _ = writeln!(
+        m,
+        "| CPU | time taken away (gaps > 10 µs) | gaps > 1 ms per s | longest gap |"
+    );
+    let _ = writeln!(m, "|---:|---:|---:|---:|");
+    for c in &f.cpus {
+        let _ = writeln!(
+            m,
+            "| {} | {:.2} % | {:.1} | {:.1} ms |",
+            c.cpu, c.frozen_pct, c.long_gaps_per_s, c.max_gap_ms
+        );
+    }
+    let w = &f.sleeper;
+    let l = &w.lateness;
+    let _ = writeln!(
+        m,
+        "\nFrozen at the same time on all CPUs: {:.0} % of CPU {}'s long-gap time. Reference \
+         sleeper at {} on CPU {} ({}): wake-up lateness p50 {} µs, p99 {} µs, p99.9 {} µs, \
+         max {} µs; {:.3} % of wake-ups more than one period late (the floor of the \
+         producer's deadline misses); {:.1} µs of CPU per sleep and wake-up.\n",
+        f.frozen_together_pct,
+        f.cpus.first().map_or(0, |c| c.cpu),
+        format_rate(w.rate_hz),
+        w.cpu,
+        w.sched_fifo_priority
+            .map_or("normal scheduling".into(), |p| format!("SCHED_FIFO {p}")),
+        us(l.p50_us),
+        us(l.p99_us),
+        us(l.p999_us),
+        us(l.max_us),
+        w.miss_pct,
+        w.cpu_us_per_wakeup
+    );
+}
+
 pub fn markdown(s: &Summary) -> String {
     let mut m = String::new();
     let _ = writeln!(m, "## pmtemp load test\n");
@@ -200,6 +251,9 @@ pub fn markdown(s: &Summary) -> String {
         "Machine: {} CPU(s), {}; {}; pmtemp {}.\n",
         s.machine.cpus, s.machine.cpu_model, s.machine.kernel, s.machine.pmtemp_version
     );
+    if let Some(f) = &s.floor {
+        floor_markdown(&mut m, f);
+    }
     if !s.runs.is_empty() {
         let _ = writeln!(
             m,
@@ -231,9 +285,10 @@ pub fn markdown(s: &Summary) -> String {
         let _ = writeln!(
             m,
             "| run | samples | lost (daemon) | missing at subscriber | producer misses | \
-             achieved rate | CPU producer | CPU daemon | CPU subscriber | load | verdict |"
+             achieved rate | CPU producer | CPU daemon | CPU subscriber | CPUs P,D,S | \
+             producer notify | load | verdict |"
         );
-        let _ = writeln!(m, "|---|{}---|", "---:|".repeat(9));
+        let _ = writeln!(m, "|---|{}---|---|---:|---|", "---:|".repeat(8));
         for r in &s.runs {
             let verdict = if r.sustained {
                 "zero loss"
@@ -244,7 +299,8 @@ pub fn markdown(s: &Summary) -> String {
             };
             let _ = writeln!(
                 m,
-                "| {} | {} | {} | {}{} | {} ({:.3} %) | {} | {:.1} | {:.1} | {:.1} | {:.1}→{:.1} | {} |",
+                "| {} | {} | {} | {}{} | {} ({:.3} %) | {} | {:.1} | {:.1} | {:.1} | {},{},{} | {} | \
+                 {:.1}→{:.1} | {} |",
                 r.label,
                 r.producer.samples,
                 r.lost_samples,
@@ -260,6 +316,14 @@ pub fn markdown(s: &Summary) -> String {
                 r.cpu.producer_pct,
                 r.cpu.daemon_pct,
                 r.cpu.subscriber_pct,
+                r.cpus[0],
+                r.cpus[1],
+                r.cpus[2],
+                r.producer_notify.map_or("none", |n| match n {
+                    NotifyMode::Every => "every",
+                    NotifyMode::Batch => "batch",
+                    NotifyMode::None => "none",
+                }),
                 r.load_before,
                 r.load_after,
                 verdict
@@ -600,6 +664,8 @@ mod tests {
                 ..Default::default()
             },
             cpu: CpuUsage::default(),
+            cpus: [1, 1, 1],
+            producer_notify: Some(NotifyMode::Batch),
             lost_samples: 0,
             missing_at_subscriber: 0,
             deadline_miss_pct: 0.0,
@@ -615,7 +681,15 @@ mod tests {
     #[test]
     fn ratio_pairs_runs_that_differ_only_in_transport() {
         let runs = vec![run(Transport::Iceoryx2, 10.0), run(Transport::Uds, 45.0)];
-        let s = Summary::new(Machine::describe(), "x".into(), 0, runs, vec![], vec![]);
+        let s = Summary::new(
+            Machine::describe(),
+            "x".into(),
+            0,
+            runs,
+            vec![],
+            vec![],
+            None,
+        );
         assert_eq!(s.ratios.len(), 1);
         assert!((s.ratios[0].sample_to_estimate_p99 - 4.5).abs() < 1e-12);
         let md = markdown(&s);

@@ -29,13 +29,23 @@ pub use pacer::{Pacer, PacerConfig, PacerStats};
 pub use source::{SampleSource, SourceSample};
 
 /// When the producer notifies the `sample_events` service.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum NotifyMode {
-    /// After every sample (event-driven daemons need this).
+    /// After every sample.
     Every,
+    /// Once per wake-up: after the samples that were due, before waiting for the next
+    /// deadline (and every [`BATCH_NOTIFY_MAX`] samples of a catch-up burst). On time this
+    /// is once per sample, as `every`; when the rate exceeds what wake-ups can follow, or
+    /// after a stall, it is one wake-up of the daemon per burst instead of per sample.
+    Batch,
     /// Never (the daemon polls; saves one system call per sample).
     None,
 }
+
+/// Samples of a catch-up burst after which a `batch` producer notifies anyway, so that
+/// the daemon starts draining long before its buffer (`qos::SAMPLE_BUFFER`) could fill.
+pub const BATCH_NOTIFY_MAX: u32 = 16;
 
 /// How samples are paced.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -142,7 +152,7 @@ impl Sink {
                 let events = ipc::event_service(&node, &names.sample_events)?;
                 let publisher = ipc::sample_publisher(&samples)?;
                 let notifier = match opts.notify {
-                    NotifyMode::Every => Some(ipc::notifier(&events)?),
+                    NotifyMode::Every | NotifyMode::Batch => Some(ipc::notifier(&events)?),
                     NotifyMode::None => None,
                 };
                 let sink = Iceoryx2Sink {
@@ -206,15 +216,20 @@ impl Sink {
         }
     }
 
-    fn send(&mut self, sample: InverterSample, summary: &mut ProducerSummary) -> Result<Sent> {
+    /// Wakes an event-driven daemon (uds daemons wake on their socket).
+    fn notify(&self, summary: &mut ProducerSummary) {
+        if let Sink::Iceoryx2(s) = self
+            && let Some(n) = &s.notifier
+            && n.notify().is_err()
+        {
+            summary.notify_errors += 1;
+        }
+    }
+
+    fn send(&mut self, sample: InverterSample) -> Result<Sent> {
         match self {
             Sink::Iceoryx2(s) => {
                 ipc::publish(&s.publisher, sample)?;
-                if let Some(n) = &s.notifier
-                    && n.notify().is_err()
-                {
-                    summary.notify_errors += 1;
-                }
                 Ok(Sent::Published)
             }
             Sink::Uds { peer, name } => match peer.send(&sample)? {
@@ -284,6 +299,7 @@ pub fn run(
     };
     let mut first_t_s = None;
     let mut sequence: u64 = 0;
+    let mut unnotified: u32 = 0;
     let started = now_ns();
 
     loop {
@@ -305,6 +321,10 @@ pub fn run(
             summary.end = "duration".into();
             break;
         }
+        if unnotified > 0 && (unnotified >= BATCH_NOTIFY_MAX || !pacer.is_due(offset_ns)) {
+            sink.notify(&mut summary);
+            unnotified = 0;
+        }
         pacer.wait(offset_ns, &stopped);
         if stopped() {
             summary.end = "signal".into();
@@ -316,8 +336,13 @@ pub fn run(
             timestamp_ns: now_ns(),
             ..next.sample
         };
-        match sink.send(sample, &mut summary) {
+        match sink.send(sample) {
             Ok(sent) => {
+                match opts.notify {
+                    NotifyMode::Every => sink.notify(&mut summary),
+                    NotifyMode::Batch => unnotified += 1,
+                    NotifyMode::None => {}
+                }
                 if let Sent::Dropped = sent {
                     summary.dropped += 1;
                 }
@@ -345,6 +370,9 @@ pub fn run(
         }
     }
 
+    if unnotified > 0 {
+        sink.notify(&mut summary);
+    }
     let stats = pacer.stats();
     summary.missed_deadlines = stats.missed;
     summary.max_late_us = stats.max_late_ns as f64 / 1e3;

@@ -59,6 +59,12 @@ impl Pacer {
         self.start_ns
     }
 
+    /// Whether the deadline `offset_ns` after the start has passed (waiting for it would
+    /// return at once).
+    pub fn is_due(&self, offset_ns: u64) -> bool {
+        now_ns() >= self.start_ns.saturating_add(offset_ns)
+    }
+
     /// Blocks until the deadline `offset_ns` after the start, then returns the lateness
     /// in nanoseconds (0 when on time). `interrupted` is polled while waiting so that a
     /// signal ends even a long wait promptly.
