@@ -32,28 +32,6 @@ fn motor() -> calibration::options::MotorFile {
     toml::from_str(&text).unwrap()
 }
 
-/// `validate-varying` at four speeds instead of two.
-fn wide() -> Recording {
-    let s = Scenario::builtin("validate-varying")
-        .unwrap()
-        .with_overrides(
-            r#"
-name = "validate-wide"
-seed = 43
-[[steps]]
-label = "varying current, four speeds"
-speed_rpm = [1200, 3000, 2400, 3600]
-id_a = [0, -30, -60, -90, -120]
-iq_a = [-80, -40, 40, 80, 120, 170]
-hold_s = 0.65
-speed_ramp_s = 0.5
-shuffle = true
-"#,
-        )
-        .unwrap();
-    pmtemp_sim::simulate(&s).unwrap()
-}
-
 #[test]
 #[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
 fn simulate_calibrate_estimate_meets_the_target() {
@@ -72,17 +50,17 @@ fn simulate_calibrate_estimate_meets_the_target() {
     let cal = calibration::calibrate_recordings(&motor(), &inputs, &mut NoProgress).unwrap();
     drop(recs);
 
-    let validations: Vec<(&str, Recording)> = vec![
-        (
-            "validate-constant",
-            pmtemp_sim::simulate(&Scenario::builtin("validate-constant").unwrap()).unwrap(),
-        ),
-        (
-            "validate-varying",
-            pmtemp_sim::simulate(&Scenario::builtin("validate-varying").unwrap()).unwrap(),
-        ),
-        ("validate-wide", wide()),
-    ];
+    // `validate-wide` adds 1200, 2400 and 3600 min⁻¹ to the speeds of the other two.
+    let validations: Vec<(&str, Recording)> =
+        ["validate-constant", "validate-varying", "validate-wide"]
+            .into_iter()
+            .map(|n| {
+                (
+                    n,
+                    pmtemp_sim::simulate(&Scenario::builtin(n).unwrap()).unwrap(),
+                )
+            })
+            .collect();
     let setup = |tau: f64| EstimatorSetup {
         config: EstimatorConfig {
             filter_time_constant_s: tau,

@@ -53,6 +53,7 @@
 //! | `validate-winding` | winding temperature scripted 30..160 °C, independent of the magnet | 10 kHz | 79.5 s | 795 k |
 //! | `validate-fsw` | switching frequency stepping 7..12 kHz | 10 kHz | 79.5 s | 795 k |
 //! | `validate-heatsink` | heatsink temperature wandering 25..105 °C, device drop 0.8 %/K | 10 kHz | 79.5 s | 795 k |
+//! | `validate-wide` | `validate-varying` at 1200, 2400, 3000 and 3600 min⁻¹ | 10 kHz | 79.5 s | 795 k |
 //!
 //! In memory a recording takes 16 channels × 8 bytes = 128 bytes per row.
 //!
@@ -174,30 +175,7 @@ fn run(s: &Scenario, keep_truth: bool) -> Result<(Recording, TruthTrace), Scenar
         key: "steps".into(),
         reason: "too many samples for this machine's memory".into(),
     })?;
-    let col = || Vec::with_capacity(n);
-    let mut r = Recording {
-        metadata: metadata(s),
-        t_s: col(),
-        id_a: col(),
-        iq_a: col(),
-        vd_ref_v: col(),
-        vq_ref_v: col(),
-        omega_e_rad_s: col(),
-        id_ref_a: Some(col()),
-        iq_ref_a: Some(col()),
-        theta_e_rad: Some(col()),
-        vdc_v: Some(col()),
-        t_magnet_c: Some(col()),
-        t_winding_c: Some(col()),
-        t_coolant_c: Some(col()),
-        aux: AUX_NAMES
-            .iter()
-            .map(|name| AuxChannel {
-                name: name.to_string(),
-                values: col(),
-            })
-            .collect(),
-    };
+    let mut r = empty_recording(recording_metadata(s, s.duration_s()), n);
     let mut truth = TruthTrace::default();
     if keep_truth {
         let c = || Vec::with_capacity(n);
@@ -254,7 +232,75 @@ fn run(s: &Scenario, keep_truth: bool) -> Result<(Recording, TruthTrace), Scenar
     Ok((r, truth))
 }
 
-fn metadata(s: &Scenario) -> Vec<(String, String)> {
+/// A simulated recording with no rows yet: every channel present, room for `rows`.
+fn empty_recording(metadata: Vec<(String, String)>, rows: usize) -> Recording {
+    let col = || Vec::with_capacity(rows);
+    Recording {
+        metadata,
+        t_s: col(),
+        id_a: col(),
+        iq_a: col(),
+        vd_ref_v: col(),
+        vq_ref_v: col(),
+        omega_e_rad_s: col(),
+        id_ref_a: Some(col()),
+        iq_ref_a: Some(col()),
+        theta_e_rad: Some(col()),
+        vdc_v: Some(col()),
+        t_magnet_c: Some(col()),
+        t_winding_c: Some(col()),
+        t_coolant_c: Some(col()),
+        aux: AUX_NAMES
+            .iter()
+            .map(|name| AuxChannel {
+                name: name.to_string(),
+                values: col(),
+            })
+            .collect(),
+    }
+}
+
+/// Values per row of a simulated recording: 13 standard channels and the auxiliary ones.
+pub const ROW_LEN: usize = 13 + AUX_COUNT;
+
+/// Channel names of a simulated recording in file order ([`Recording::channels`]),
+/// for writing a run row by row ([`sample_row`]) instead of holding it in memory.
+pub fn channel_names() -> Vec<String> {
+    empty_recording(Vec::new(), 0)
+        .channels()
+        .into_iter()
+        .map(|(n, _)| n.to_string())
+        .collect()
+}
+
+/// One sample as a row in the order of [`channel_names`]: the row [`simulate`] would
+/// store for it.
+pub fn sample_row(x: &SimSample) -> [f64; ROW_LEN] {
+    let p = &x.sample;
+    let mut row = [0.0; ROW_LEN];
+    let standard = [
+        x.t_s,
+        p.id_a,
+        p.iq_a,
+        p.vd_ref_v,
+        p.vq_ref_v,
+        p.omega_e_rad_s,
+        p.id_ref_a,
+        p.iq_ref_a,
+        p.theta_e_rad,
+        p.vdc_v,
+        p.t_magnet_c,
+        p.t_winding_c,
+        p.t_coolant_c,
+    ];
+    row[..standard.len()].copy_from_slice(&standard);
+    row[standard.len()..].copy_from_slice(&x.aux);
+    row
+}
+
+/// The metadata [`simulate`] gives a recording of `s`, for a run of `duration_s`
+/// (shorter than the scenario when cut short).
+pub fn recording_metadata(s: &Scenario, duration_s: f64) -> Vec<(String, String)> {
     let one_line = |t: &str| t.split_whitespace().collect::<Vec<_>>().join(" ");
     vec![
         (
@@ -266,7 +312,7 @@ fn metadata(s: &Scenario) -> Vec<(String, String)> {
         ("seed".into(), s.seed.to_string()),
         ("pole_pairs".into(), s.motor.pole_pairs.to_string()),
         ("sample_rate_hz".into(), s.sample_rate_hz.to_string()),
-        ("duration_s".into(), s.duration_s().to_string()),
+        ("duration_s".into(), duration_s.to_string()),
         ("effects".into(), s.effects.summary()),
     ]
 }

@@ -588,6 +588,10 @@ const BUILTINS: &[(&str, &str)] = &[
         "validate-heatsink",
         include_str!("../scenarios/validate-heatsink.toml"),
     ),
+    (
+        "validate-wide",
+        include_str!("../scenarios/validate-wide.toml"),
+    ),
 ];
 
 const BUILTIN_NAMES: &[&str] = &[
@@ -603,6 +607,7 @@ const BUILTIN_NAMES: &[&str] = &[
     "validate-winding",
     "validate-fsw",
     "validate-heatsink",
+    "validate-wide",
 ];
 
 /// Deepest chain of `base` references followed.

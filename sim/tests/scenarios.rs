@@ -306,3 +306,48 @@ fn simulate_fills_every_channel_and_the_metadata() {
     let w_last = *r.omega_e_rad_s.last().unwrap();
     assert!((w_last - 2400.0 * 4.0 * std::f64::consts::TAU / 60.0).abs() < 1.0);
 }
+
+#[test]
+fn validate_wide_is_validate_varying_at_four_speeds() {
+    let wide = Scenario::builtin("validate-wide").unwrap();
+    let varying = Scenario::builtin("validate-varying").unwrap();
+    let speeds = |s: &Scenario| {
+        let mut v: Vec<u64> = s
+            .expand_steps()
+            .iter()
+            .map(|st| st.speed_rpm.round() as u64)
+            .collect();
+        v.sort_unstable();
+        v.dedup();
+        v
+    };
+    assert_eq!(speeds(&wide), vec![1200, 2400, 3000, 3600]);
+    assert_eq!(speeds(&varying), vec![1800, 3000]);
+    // Same bench, same thermal run: only the steps (and the seed) differ.
+    assert_eq!(wide.thermal, varying.thermal);
+    assert_eq!(wide.effects, varying.effects);
+    assert_eq!(wide.sample_rate_hz(), varying.sample_rate_hz());
+    assert_ne!(wide.seed, varying.seed);
+}
+
+#[test]
+fn rows_streamed_sample_by_sample_are_the_recording() {
+    let s = Scenario::from_toml_str(MINIMAL).unwrap();
+    let rec = simulate(&s).unwrap();
+    let names: Vec<String> = rec.channels().iter().map(|(n, _)| n.to_string()).collect();
+    assert_eq!(pmtemp_sim::channel_names(), names);
+    assert_eq!(names.len(), pmtemp_sim::ROW_LEN);
+    assert_eq!(
+        pmtemp_sim::recording_metadata(&s, s.duration_s()),
+        rec.metadata
+    );
+    let mut rows = 0;
+    for (i, x) in Simulator::new(&s).unwrap().enumerate() {
+        let row = pmtemp_sim::sample_row(&x);
+        for (c, (name, values)) in rec.channels().iter().enumerate() {
+            assert_eq!(row[c].to_bits(), values[i].to_bits(), "row {i}, {name}");
+        }
+        rows += 1;
+    }
+    assert_eq!(rows, rec.len());
+}

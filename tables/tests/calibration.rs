@@ -10,7 +10,7 @@ use pmtemp_tables::calibration::options::{
 use pmtemp_tables::calibration::points::{PointClass, SteadyPoint};
 use pmtemp_tables::calibration::stages::{self, Fixed, Stage, StageError};
 use pmtemp_tables::calibration::{self, CalibrationError, NoProgress, Variant, evaluate, segments};
-use pmtemp_tables::recording::Recording;
+use pmtemp_tables::recording::{AuxChannel, Recording};
 use pmtemp_tables::{CurrentRegion, Estimator, EstimatorConfig, InverterModel, MotorParameters};
 
 const TRUTH: MotorParameters = MotorParameters {
@@ -727,4 +727,60 @@ fn a_table_from_zero_current_segments_alone_is_refused() {
         text.contains("70 °C table") && text.contains("with current") && text.contains("grid-70"),
         "{text}"
     );
+}
+
+/// Adds auxiliary channels that depend only on the magnet temperature: heatsink 40 °C
+/// and 8 kHz below 50 °C, 55 °C and 10 kHz above.
+fn with_conditions(mut r: Recording) -> Recording {
+    let t_mag = r.t_magnet_c.clone().unwrap();
+    let by_temperature = |name: &str, cold: f64, hot: f64| AuxChannel {
+        name: name.into(),
+        values: t_mag
+            .iter()
+            .map(|&t| if t >= 50.0 { hot } else { cold })
+            .collect(),
+    };
+    r.aux.push(by_temperature("t_heatsink_c", 40.0, 55.0));
+    r.aux.push(by_temperature("f_sw_hz", 8_000.0, 10_000.0));
+    r
+}
+
+#[test]
+fn calibration_records_the_conditions_of_each_table() {
+    let mut set: Vec<(&str, Recording)> = calibration_set()
+        .into_iter()
+        .map(|(n, r)| (n, with_conditions(r)))
+        .collect();
+    // In one recording only, and a name too long for a table file: neither has a
+    // reference, and neither stops calibration.
+    let n = set[1].1.len();
+    set[1].1.aux.push(AuxChannel {
+        name: "t_coolant_loop_c".into(),
+        values: vec![25.0; n],
+    });
+    set[1].1.aux.push(AuxChannel {
+        name: "x".repeat(65),
+        values: vec![1.0; n],
+    });
+    let cal = run(&motor(), &set).unwrap();
+    let refs = &cal.model.channel_references;
+    let of = |name: &str| {
+        refs.iter()
+            .find(|r| r.channel == name)
+            .map(|r| r.per_table.clone())
+    };
+    assert_eq!(of("t_heatsink_c"), Some(vec![40.0, 55.0]), "{refs:?}");
+    assert_eq!(of("f_sw_hz"), Some(vec![8_000.0, 10_000.0]), "{refs:?}");
+    assert_eq!(of("t_coolant_loop_c"), None);
+    assert!(refs.iter().all(|r| r.channel.len() <= 64));
+    for name in ["t_magnet_c", "id_a", "iq_a", "omega_e_rad_s", "t_s"] {
+        assert_eq!(
+            of(name),
+            None,
+            "{name} is the operating point, not a condition"
+        );
+    }
+    // Kept by the table file, so an extension added later finds them.
+    let back = pmtemp_tables::CalibratedModel::from_bytes(&cal.model.to_bytes()).unwrap();
+    assert_eq!(&back.channel_references, refs);
 }

@@ -11,10 +11,11 @@ use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use pmtemp_tables::calibration::options::MotorFile;
 use pmtemp_tables::calibration::segments::SegmentDetector;
-use pmtemp_tables::calibration::{self, Calibration, Progress, RecordingSegments};
+use pmtemp_tables::calibration::{self, Calibration, RecordingSegments};
 use pmtemp_tables::recording::names;
 
-use crate::recording::{ColumnMap, ReadOptions, RecordingReader};
+use super::common_input::{self, InputArgs, StepBars};
+use crate::recording::{ReadOptions, RecordingReader};
 use crate::report;
 
 #[derive(Debug, clap::Args)]
@@ -37,18 +38,8 @@ pub struct Args {
     /// compared with their thermocouple, never calibrated from.
     #[arg(long, num_args = 1..)]
     pub holdout: Vec<PathBuf>,
-    /// Read columns named differently: TARGET=SOURCE[*FACTOR] (repeatable, or a comma list).
-    #[arg(long, value_name = "TARGET=SOURCE")]
-    pub columns: Vec<String>,
-    /// Daemon configuration whose estimator settings the report's held-out runs use.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Drive of `--config` whose settings to use.
-    #[arg(long, default_value_t = 0)]
-    pub drive: u32,
-    /// Override an estimator setting for the held-out runs (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub set: Vec<String>,
+    #[command(flatten)]
+    pub input: InputArgs,
     /// Print the summary as JSON instead of text.
     #[arg(long)]
     pub json: bool,
@@ -141,51 +132,12 @@ pub fn median_interval_s(t_s: &[f64]) -> f64 {
     d[d.len() / 2]
 }
 
-struct Bars {
-    quiet: bool,
-    bar: Option<ProgressBar>,
-}
-
-impl Progress for Bars {
-    fn begin(&mut self, step: &str, total: u64) {
-        if self.quiet {
-            return;
-        }
-        let pb = ProgressBar::new(total);
-        pb.set_style(
-            ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} ({elapsed})")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        pb.set_message(step.to_string());
-        self.bar = Some(pb);
-    }
-
-    fn advance(&mut self, done: u64) {
-        if let Some(b) = &self.bar {
-            b.inc(done);
-        }
-    }
-
-    fn end(&mut self) {
-        if let Some(b) = self.bar.take() {
-            b.finish_and_clear();
-        }
-    }
-}
-
 pub fn run(args: Args) -> anyhow::Result<()> {
     let started = Instant::now();
     let motor = load_motor(&args.motor)?;
-    if let Some(dir) = &args.report {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create report directory {}", dir.display()))?;
-    }
-    let setup = super::estimate::resolve_estimator(args.config.as_deref(), args.drive, &args.set)?;
-    let opts = ReadOptions {
-        column_map: ColumnMap::parse(&args.columns)?,
-        pole_pairs: Some(motor.pole_pairs),
-        ..ReadOptions::default()
-    };
+    common_input::create_report_dir(args.report.as_deref())?;
+    let setup = args.input.estimator()?;
+    let opts = args.input.read_options(motor.pole_pairs)?;
     let mut segments = Vec::new();
     let mut rows = 0usize;
     for path in &args.data {
@@ -194,10 +146,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         segments.push(s);
     }
     let detect_s = started.elapsed().as_secs_f64();
-    let mut bars = Bars {
-        quiet: args.quiet,
-        bar: None,
-    };
+    let mut bars = StepBars::new(args.quiet);
     let cal = calibration::calibrate(&motor, &segments, &mut bars)?;
     cal.model
         .save(&args.out)

@@ -16,8 +16,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use indicatif::{ProgressBar, ProgressStyle};
-use pmtemp_tables::calibration::Progress;
+use pmtemp_shared::TemperatureEstimate;
 use pmtemp_tables::calibration::evaluate::{self, ErrorStats};
 use pmtemp_tables::calibration::segments::{self, SegmentReport};
 use pmtemp_tables::diagnosis::{
@@ -27,8 +26,10 @@ use pmtemp_tables::extension::Multiplier;
 use pmtemp_tables::recording::Recording;
 use pmtemp_tables::{CalibratedModel, CreationInfo, Estimator, EstimatorConfig};
 
+use super::common_input::{self, InputArgs, StepBars};
 use super::estimate::{self, EstimatorSetup};
-use crate::recording::{self as rec_io, ColumnMap, ReadOptions};
+use crate::recording::{self as rec_io, ReadOptions};
+use crate::report::plots;
 
 #[derive(Debug, clap::Args)]
 #[command(arg_required_else_help = true)]
@@ -53,18 +54,8 @@ pub struct Args {
     /// Recordings never fitted: scored with the input model and with the output model.
     #[arg(long, num_args = 1..)]
     pub holdout: Vec<PathBuf>,
-    /// Read columns named differently: TARGET=SOURCE[*FACTOR] (repeatable, or a comma list).
-    #[arg(long, value_name = "TARGET=SOURCE")]
-    pub columns: Vec<String>,
-    /// Daemon configuration whose estimator settings of `--drive` are used.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Drive of `--config` whose settings to use.
-    #[arg(long, default_value_t = 0)]
-    pub drive: u32,
-    /// Override an estimator setting, e.g. `--set filter_time_constant_s=0.3` (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub set: Vec<String>,
+    #[command(flatten)]
+    pub input: InputArgs,
     /// Override a diagnosis threshold, e.g. `--option folds=4` (repeatable; keys:
     /// folds, min_segments, max_p_value, min_abs_t, min_rms_reduction,
     /// min_improvement_c, physical_preference).
@@ -73,38 +64,6 @@ pub struct Args {
     /// No progress bars.
     #[arg(long)]
     pub quiet: bool,
-}
-
-struct Bars {
-    quiet: bool,
-    bar: Option<ProgressBar>,
-}
-
-impl Progress for Bars {
-    fn begin(&mut self, step: &str, total: u64) {
-        if self.quiet {
-            return;
-        }
-        let pb = ProgressBar::new(total);
-        pb.set_style(
-            ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} ({elapsed})")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        pb.set_message(step.to_string());
-        self.bar = Some(pb);
-    }
-
-    fn advance(&mut self, done: u64) {
-        if let Some(b) = &self.bar {
-            b.inc(done);
-        }
-    }
-
-    fn end(&mut self) {
-        if let Some(b) = self.bar.take() {
-            b.finish_and_clear();
-        }
-    }
 }
 
 /// Diagnosis thresholds with `--option` overrides.
@@ -162,18 +121,30 @@ pub fn score(
     data: &Path,
     segments: &SegmentReport,
 ) -> anyhow::Result<Option<ErrorStats>> {
+    Ok(estimate_and_score(model, setup, rec, data, segments)?.1)
+}
+
+/// Every estimate of `model` over `rec`, and their error over `segments`.
+fn estimate_and_score(
+    model: &CalibratedModel,
+    setup: &EstimatorSetup,
+    rec: &Recording,
+    data: &Path,
+    segments: &SegmentReport,
+) -> anyhow::Result<(Vec<TemperatureEstimate>, Option<ErrorStats>)> {
     let aux = aux_names(model, setup);
     let map = estimate::aux_map(rec, &aux, data)?;
     let mut est = Estimator::with_aux_channels(model.clone(), setup.config.clone(), &aux)
         .with_context(|| format!("estimator with {}", setup.source))?;
     let estimates = evaluate::run_estimator(&mut est, rec, &map);
-    Ok(evaluate::error_stats(
+    let stats = evaluate::error_stats(
         rec,
         &estimates,
         segments,
         model.parameters.sets[3][0].pole_pairs,
         model.parameters.region_boundary_a,
-    ))
+    );
+    Ok((estimates, stats))
 }
 
 /// A `--holdout` recording scored before and after.
@@ -205,18 +176,8 @@ fn holdout_run(
     let mut traces = Vec::new();
     let mut stats = Vec::new();
     for model in [before_model, after_model] {
-        let aux = aux_names(model, setup);
-        let map = estimate::aux_map(&rec, &aux, path)?;
-        let mut est = Estimator::with_aux_channels(model.clone(), setup.config.clone(), &aux)
-            .with_context(|| format!("estimator with {}", setup.source))?;
-        let estimates = evaluate::run_estimator(&mut est, &rec, &map);
-        stats.push(evaluate::error_stats(
-            &rec,
-            &estimates,
-            &segs,
-            model.parameters.sets[3][0].pole_pairs,
-            model.parameters.region_boundary_a,
-        ));
+        let (estimates, s) = estimate_and_score(model, setup, &rec, path, &segs)?;
+        stats.push(s);
         traces.push(estimates);
     }
     let t_mag = rec.t_magnet_c.as_deref().unwrap_or_default();
@@ -246,17 +207,12 @@ fn holdout_run(
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let model = estimate::load_tables(&args.tables)?;
-    let setup = estimate::resolve_estimator(args.config.as_deref(), args.drive, &args.set)?;
+    let setup = args.input.estimator()?;
     let options = resolve_options(&args.option)?;
-    if let Some(dir) = &args.report {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create report directory {}", dir.display()))?;
-    }
-    let opts = ReadOptions {
-        column_map: ColumnMap::parse(&args.columns)?,
-        pole_pairs: Some(model.parameters.sets[3][0].pole_pairs),
-        ..ReadOptions::default()
-    };
+    common_input::create_report_dir(args.report.as_deref())?;
+    let opts = args
+        .input
+        .read_options(model.parameters.sets[3][0].pole_pairs)?;
     let mut recs = Vec::new();
     for path in &args.data {
         let rec = rec_io::read(path, &opts)?;
@@ -274,13 +230,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             segments: segs,
         })
         .collect();
-    let mut bars = Bars {
-        quiet: args.quiet || args.json,
-        bar: None,
-    };
+    let mut bars = StepBars::new(args.quiet || args.json);
     let mut d = diagnosis::diagnose(&model, &setup.config, &inputs, &options, &mut bars)
         .with_context(|| format!("diagnosing {}", args.tables))?;
+    // The recordings are not needed past the diagnosis: free them before the holdouts.
     drop(inputs);
+    drop(recs);
 
     if let Some(effect) = &d.effect {
         d.model.created = CreationInfo::now(format!(
@@ -321,7 +276,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("wrote {}", args.out.display());
     }
     if let Some(dir) = &args.report {
-        let index = write_report(dir, &d, &holdouts, &recs, &args)?;
+        let index = write_report(dir, &d, &holdouts, &args)?;
         if !args.json {
             println!("report: {}", index.display());
         }
@@ -591,7 +546,6 @@ fn write_report(
     dir: &Path,
     d: &Diagnosis,
     holdouts: &[HoldoutResult],
-    recs: &[(String, Recording, SegmentReport)],
     args: &Args,
 ) -> anyhow::Result<PathBuf> {
     let (x_name, x_of) = x_axis(d);
@@ -607,11 +561,11 @@ fn write_report(
         .collect();
     let vs_name = format!("residual_vs_{file_safe}.svg");
     plots::residual_vs(&dir.join(&vs_name), d, &x_name, &*x_of)?;
-    plots::residual_over_time(&dir.join("residual_over_time.svg"), d, recs)?;
+    plots::residual_over_time(&dir.join("residual_over_time.svg"), d)?;
     let mut hold_files = Vec::new();
     for (k, h) in holdouts.iter().enumerate() {
         let name = format!("holdout_{k}.svg");
-        plots::holdout(&dir.join(&name), h)?;
+        plots::diagnosis_holdout(&dir.join(&name), h)?;
         hold_files.push(name);
     }
 
@@ -625,16 +579,17 @@ fn write_report(
             .map(|r| format!("`{r}`"))
             .collect::<Vec<_>>()
             .join(", "),
-        if args.set.is_empty() && args.config.is_none() {
+        if args.input.set.is_empty() && args.input.config.is_none() {
             "defaults".to_string()
         } else {
             format!(
                 "{}{}",
-                args.config
+                args.input
+                    .config
                     .as_ref()
-                    .map(|c| format!("`{}` drive {} ", c.display(), args.drive))
+                    .map(|c| format!("`{}` drive {} ", c.display(), args.input.drive))
                     .unwrap_or_default(),
-                args.set.join(" ")
+                args.input.set.join(" ")
             )
         }
     );
@@ -795,215 +750,6 @@ fn write_report(
     let index = dir.join("diagnosis.md");
     std::fs::write(&index, md).with_context(|| format!("cannot write {}", index.display()))?;
     Ok(index)
-}
-
-mod plots {
-    //! SVG figures of the diagnosis report.
-
-    use std::path::Path;
-
-    use plotters::prelude::*;
-    use pmtemp_tables::calibration::segments::SegmentReport;
-    use pmtemp_tables::diagnosis::{Diagnosis, SegmentPoint};
-    use pmtemp_tables::recording::Recording;
-
-    use super::HoldoutResult;
-
-    type Result = anyhow::Result<()>;
-
-    const BEFORE: RGBColor = RGBColor(214, 39, 40);
-    const AFTER: RGBColor = RGBColor(31, 119, 180);
-
-    fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
-        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-        for v in values.filter(|v| v.is_finite()) {
-            lo = lo.min(v);
-            hi = hi.max(v);
-        }
-        if !lo.is_finite() {
-            return (0.0, 1.0);
-        }
-        let pad = ((hi - lo) * 0.05).max(1e-6);
-        (lo - pad, hi + pad)
-    }
-
-    fn err<E: std::fmt::Debug>(path: &Path) -> impl Fn(E) -> anyhow::Error + '_ {
-        move |e| anyhow::anyhow!("drawing {}: {e:?}", path.display())
-    }
-
-    /// Residual per segment against the identified channel, before and after.
-    pub fn residual_vs(
-        path: &Path,
-        d: &Diagnosis,
-        x_name: &str,
-        x_of: &dyn Fn(&SegmentPoint) -> f64,
-    ) -> Result {
-        let e = err(path);
-        let before: Vec<(f64, f64)> = d.points.iter().map(|p| (x_of(p), p.residual_c)).collect();
-        let after: Vec<(f64, f64)> = d
-            .points
-            .iter()
-            .filter(|p| p.residual_after_c.is_finite())
-            .map(|p| (x_of(p), p.residual_after_c))
-            .collect();
-        let (x0, x1) = range(before.iter().map(|p| p.0));
-        let (y0, y1) = range(before.iter().chain(&after).map(|p| p.1));
-        let root = SVGBackend::new(path, (900, 520)).into_drawing_area();
-        root.fill(&WHITE).map_err(&e)?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(
-                format!("residual per steady segment vs {x_name}"),
-                ("sans-serif", 20),
-            )
-            .margin(15)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d(x0..x1, y0..y1)
-            .map_err(&e)?;
-        chart
-            .configure_mesh()
-            .x_desc(x_name)
-            .y_desc("estimate − thermocouple, °C")
-            .draw()
-            .map_err(&e)?;
-        chart
-            .draw_series(before.iter().map(|&p| Circle::new(p, 3, BEFORE.filled())))
-            .map_err(&e)?
-            .label("before (present model)")
-            .legend(|(x, y)| Circle::new((x + 10, y), 3, BEFORE.filled()));
-        if !after.is_empty() {
-            chart
-                .draw_series(
-                    after
-                        .iter()
-                        .map(|&p| Cross::new(p, 3, AFTER.stroke_width(2))),
-                )
-                .map_err(&e)?
-                .label("after (held out: fitted without the segment's block)")
-                .legend(|(x, y)| Cross::new((x + 10, y), 3, AFTER.stroke_width(2)));
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(&e)?;
-        root.present().map_err(&e)?;
-        Ok(())
-    }
-
-    /// Residual per segment over time, one panel per recording.
-    pub fn residual_over_time(
-        path: &Path,
-        d: &Diagnosis,
-        recs: &[(String, Recording, SegmentReport)],
-    ) -> Result {
-        let e = err(path);
-        let n = recs.len().max(1);
-        let root = SVGBackend::new(path, (900, 280 * n as u32)).into_drawing_area();
-        root.fill(&WHITE).map_err(&e)?;
-        let (y0, y1) = range(
-            d.points
-                .iter()
-                .flat_map(|p| [p.residual_c, p.residual_after_c]),
-        );
-        for (r, panel) in root.split_evenly((n, 1)).iter().enumerate() {
-            let pts: Vec<&SegmentPoint> = d.points.iter().filter(|p| p.recording == r).collect();
-            let (x0, x1) = range(pts.iter().map(|p| p.t_mid_s));
-            let name = recs.get(r).map_or("", |x| x.0.as_str());
-            let mut chart = ChartBuilder::on(panel)
-                .caption(format!("residual per segment: {name}"), ("sans-serif", 16))
-                .margin(10)
-                .x_label_area_size(30)
-                .y_label_area_size(50)
-                .build_cartesian_2d(x0..x1, y0..y1)
-                .map_err(&e)?;
-            chart
-                .configure_mesh()
-                .x_desc("t, s")
-                .y_desc("°C")
-                .draw()
-                .map_err(&e)?;
-            chart
-                .draw_series(
-                    pts.iter()
-                        .map(|p| Circle::new((p.t_mid_s, p.residual_c), 3, BEFORE.filled())),
-                )
-                .map_err(&e)?
-                .label("before")
-                .legend(|(x, y)| Circle::new((x + 10, y), 3, BEFORE.filled()));
-            chart
-                .draw_series(
-                    pts.iter()
-                        .filter(|p| p.residual_after_c.is_finite())
-                        .map(|p| {
-                            Cross::new((p.t_mid_s, p.residual_after_c), 3, AFTER.stroke_width(2))
-                        }),
-                )
-                .map_err(&e)?
-                .label("after (held out)")
-                .legend(|(x, y)| Cross::new((x + 10, y), 3, AFTER.stroke_width(2)));
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()
-                .map_err(&e)?;
-        }
-        root.present().map_err(&e)?;
-        Ok(())
-    }
-
-    /// Error of the filtered estimate over time on a never-fitted recording.
-    pub fn holdout(path: &Path, h: &HoldoutResult) -> Result {
-        let e = err(path);
-        let (x0, x1) = range(h.trace.iter().map(|p| p.0));
-        let (y0, y1) = range(h.trace.iter().flat_map(|p| [p.1, p.2]));
-        let root = SVGBackend::new(path, (900, 400)).into_drawing_area();
-        root.fill(&WHITE).map_err(&e)?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(
-                format!("estimate − thermocouple, valid steady samples: {}", h.data),
-                ("sans-serif", 16),
-            )
-            .margin(10)
-            .x_label_area_size(30)
-            .y_label_area_size(50)
-            .build_cartesian_2d(x0..x1, y0..y1)
-            .map_err(&e)?;
-        chart
-            .configure_mesh()
-            .x_desc("t, s")
-            .y_desc("°C")
-            .draw()
-            .map_err(&e)?;
-        chart
-            .draw_series(
-                h.trace
-                    .iter()
-                    .map(|p| Circle::new((p.0, p.1), 1, BEFORE.filled())),
-            )
-            .map_err(&e)?
-            .label("before")
-            .legend(|(x, y)| Circle::new((x + 10, y), 3, BEFORE.filled()));
-        chart
-            .draw_series(
-                h.trace
-                    .iter()
-                    .map(|p| Circle::new((p.0, p.2), 1, AFTER.filled())),
-            )
-            .map_err(&e)?
-            .label("after")
-            .legend(|(x, y)| Circle::new((x + 10, y), 3, AFTER.filled()));
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(&e)?;
-        root.present().map_err(&e)?;
-        Ok(())
-    }
 }
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
 //! One module per `pmtemp` subcommand, each with its clap `Args` and a `run` function.
 
 pub mod calibrate;
+pub mod common_input;
 pub mod convert;
 pub mod demo;
 pub mod diagnose;

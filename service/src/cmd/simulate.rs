@@ -1,12 +1,12 @@
 //! `pmtemp simulate`: run a scenario of the software test bench (`pmtemp-sim`) and write
-//! the recording it produces, in either format.
+//! the recording it produces, in either format. Samples go to the file as they are
+//! simulated, so memory does not grow with the length of the run.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, bail};
-use pmtemp_sim::Scenario;
-use pmtemp_tables::recording::Recording;
+use pmtemp_sim::{Scenario, Simulator};
 
 use crate::recording;
 
@@ -22,7 +22,7 @@ pub struct Args {
     /// Seed of every random choice, replacing the scenario's `seed`.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Keep only the first S seconds of the run (at most the scenario's length).
+    /// Simulate only the first S seconds of the scenario (at most its length).
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
     /// Override a scenario key, TOML syntax with dotted keys (repeatable):
@@ -72,27 +72,48 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
 
+    // Simulated and written sample by sample: a long run never sits in memory, and
+    // `--duration` stops the simulation instead of cutting a finished one.
+    let duration_s = args.duration.unwrap_or(full_s);
     let started = Instant::now();
-    let mut rec =
-        pmtemp_sim::simulate(&scenario).with_context(|| format!("simulating scenario `{spec}`"))?;
-    let simulated_s = started.elapsed().as_secs_f64();
-    if let Some(d) = args.duration {
-        truncate(&mut rec, d);
-    }
-    recording::write(out, &rec)?;
+    let mut sim =
+        Simulator::new(&scenario).with_context(|| format!("simulating scenario `{spec}`"))?;
+    let mut writer = recording::RecordingWriter::create_replacing(
+        out,
+        &pmtemp_sim::recording_metadata(&scenario, duration_s),
+        &pmtemp_sim::channel_names(),
+    )?;
+    let rows = match write_rows(&mut sim, &mut writer, duration_s) {
+        Ok(rows) => rows,
+        Err(e) => {
+            writer.abandon();
+            return Err(e.into());
+        }
+    };
+    writer.finish()?;
     eprintln!(
-        "scenario `{}` (seed {}): {} samples, {:.1} s of bench time, simulated in {:.2} s, written to {} in {:.2} s",
+        "scenario `{}` (seed {}): {rows} samples, {:.1} s of bench time, simulated and written to {} in {:.2} s",
         scenario.name,
         scenario.seed,
-        rec.len(),
-        rec.t_s
-            .last()
-            .map_or(0.0, |t| t + 1.0 / scenario.sample_rate_hz),
-        simulated_s,
+        rows as f64 / scenario.sample_rate_hz(),
         out.display(),
-        started.elapsed().as_secs_f64() - simulated_s
+        started.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// Writes the samples with `t_s < duration_s`; returns how many.
+fn write_rows(
+    sim: &mut Simulator,
+    writer: &mut recording::RecordingWriter,
+    duration_s: f64,
+) -> Result<u64, recording::RecordingError> {
+    let mut rows = 0;
+    for x in sim.by_ref().take_while(|x| x.t_s < duration_s) {
+        writer.write_row(&pmtemp_sim::sample_row(&x))?;
+        rows += 1;
+    }
+    Ok(rows)
 }
 
 fn unknown_builtin(name: &str) -> String {
@@ -143,39 +164,4 @@ pub fn list_text() -> String {
         }
     }
     out
-}
-
-/// Keeps the rows with `t_s < duration_s` and says so in the metadata.
-fn truncate(rec: &mut Recording, duration_s: f64) {
-    let n = rec.t_s.partition_point(|&t| t < duration_s);
-    let cut = |v: &mut Vec<f64>| v.truncate(n);
-    cut(&mut rec.t_s);
-    cut(&mut rec.id_a);
-    cut(&mut rec.iq_a);
-    cut(&mut rec.vd_ref_v);
-    cut(&mut rec.vq_ref_v);
-    cut(&mut rec.omega_e_rad_s);
-    for v in [
-        &mut rec.id_ref_a,
-        &mut rec.iq_ref_a,
-        &mut rec.theta_e_rad,
-        &mut rec.vdc_v,
-        &mut rec.t_magnet_c,
-        &mut rec.t_winding_c,
-        &mut rec.t_coolant_c,
-    ]
-    .into_iter()
-    .flatten()
-    {
-        cut(v);
-    }
-    for a in &mut rec.aux {
-        cut(&mut a.values);
-    }
-    match rec.metadata.iter_mut().find(|(k, _)| k == "duration_s") {
-        Some((_, v)) => *v = duration_s.to_string(),
-        None => rec
-            .metadata
-            .push(("duration_s".into(), duration_s.to_string())),
-    }
 }

@@ -1,4 +1,5 @@
-//! The calibration report: Markdown plus SVG figures in the style of the paper's.
+//! The calibration report: Markdown plus SVG figures in the style of the paper's
+//! (the figures of the diagnosis report are in [`plots`] too).
 //!
 //! * what preprocessing kept and dropped, and why;
 //! * stage 1 (flux against magnet temperature, Fig. of section 4.2), stages 2-3 with
@@ -9,7 +10,7 @@
 //!   ΔVq = 0, fitted parameters, one table, two tables; paper Figs. 2, 3, 4, 7), with
 //!   error statistics per speed and per current region.
 
-mod plots;
+pub mod plots;
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -247,6 +248,22 @@ pub fn summary_text(cal: &Calibration) -> String {
             );
         }
     }
+    if !cal.model.channel_references.is_empty() {
+        let refs: Vec<String> = cal
+            .model
+            .channel_references
+            .iter()
+            .map(|r| {
+                let v: Vec<String> = r.per_table.iter().map(|v| format!("{v:.4}")).collect();
+                format!("{} {}", r.channel, v.join(" / "))
+            })
+            .collect();
+        let _ = writeln!(
+            s,
+            "conditions per table (channel means, stored for later extensions): {}",
+            refs.join("; ")
+        );
+    }
     let on_bound: Vec<String> = cal
         .linear
         .iter()
@@ -292,6 +309,7 @@ pub fn summary_json(
         "linear": cal.linear,
         "reference": cal.reference,
         "tables": cal.tables,
+        "channel_references": cal.model.channel_references,
         "holdout": held,
     })
 }

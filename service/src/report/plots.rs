@@ -1,14 +1,21 @@
-//! SVG figures of the report (plotters, SVG backend, no font files needed).
+//! SVG figures of the calibration and diagnosis reports (plotters, SVG backend, no
+//! font files needed).
 
 use std::path::Path;
 
+use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use pmtemp_tables::calibration::points::PointClass;
 use pmtemp_tables::calibration::{Calibration, Variant};
+use pmtemp_tables::diagnosis::{Diagnosis, SegmentPoint};
 
 use super::HoldoutRun;
+use crate::cmd::diagnose::HoldoutResult;
 
 type Result = anyhow::Result<()>;
+
+type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
 fn finite_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -19,12 +26,76 @@ fn finite_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     if !lo.is_finite() {
         return (0.0, 1.0);
     }
-    let pad = ((hi - lo) * 0.05).max(1e-9);
+    let pad = ((hi - lo) * 0.05).max(1e-6);
     (lo - pad, hi + pad)
 }
 
 fn draw_err<E: std::fmt::Debug>(path: &Path) -> impl Fn(E) -> anyhow::Error + '_ {
     move |e| anyhow::anyhow!("drawing {}: {e:?}", path.display())
+}
+
+/// A white SVG canvas of `size` pixels.
+fn canvas(path: &Path, size: (u32, u32)) -> anyhow::Result<DrawingArea<SVGBackend<'_>, Shift>> {
+    let root = SVGBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err(path))?;
+    Ok(root)
+}
+
+/// How much room a chart's caption and axis labels take.
+#[derive(Debug, Clone, Copy)]
+enum Frame {
+    /// A figure of its own.
+    Figure,
+    /// One of several panels, or a compact figure.
+    Panel,
+}
+
+/// Axes over `x` × `y` on `area` with a caption and axis descriptions.
+fn axes<'a, DB: DrawingBackend>(
+    area: &'a DrawingArea<DB, Shift>,
+    path: &Path,
+    frame: Frame,
+    caption: impl AsRef<str>,
+    (x, y): ((f64, f64), (f64, f64)),
+    (x_desc, y_desc): (&str, &str),
+) -> anyhow::Result<Chart<'a, DB>> {
+    let e = draw_err(path);
+    let (font, margin, x_area, y_area) = match frame {
+        Frame::Figure => (20, 15, 40, 60),
+        Frame::Panel => (16, 10, 30, 50),
+    };
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", font))
+        .margin(margin)
+        .x_label_area_size(x_area)
+        .y_label_area_size(y_area)
+        .build_cartesian_2d(x.0..x.1, y.0..y.1)
+        .map_err(&e)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .draw()
+        .map_err(&e)?;
+    Ok(chart)
+}
+
+/// The legend box of every figure (plotters' default place unless `position`).
+fn legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut Chart<'a, DB>,
+    path: &Path,
+    position: Option<SeriesLabelPosition>,
+) -> Result {
+    let mut labels = chart.configure_series_labels();
+    if let Some(p) = position {
+        labels.position(p);
+    }
+    labels
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(draw_err(path))?;
+    Ok(())
 }
 
 const PALETTE: [RGBColor; 6] = [
@@ -35,6 +106,11 @@ const PALETTE: [RGBColor; 6] = [
     RGBColor(255, 127, 14),
     RGBColor(23, 190, 207),
 ];
+
+/// Diagnosis: the present model's residual.
+const BEFORE: RGBColor = PALETTE[1];
+/// Diagnosis: the residual with the found effect.
+const AFTER: RGBColor = PALETTE[0];
 
 /// Stage 1: vq*/ωe at zero current against magnet temperature.
 pub fn flux(path: &Path, cal: &Calibration) -> Result {
@@ -59,24 +135,15 @@ pub fn flux(path: &Path, cal: &Calibration) -> Result {
                 ]
             })),
     );
-    let root = SVGBackend::new(path, (800, 500)).into_drawing_area();
-    root.fill(&WHITE).map_err(&e)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "Stage 1: no-load flux vs magnet temperature",
-            ("sans-serif", 20),
-        )
-        .margin(15)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(&e)?;
-    chart
-        .configure_mesh()
-        .x_desc("magnet temperature (thermocouple), °C")
-        .y_desc("vq* / ωe, mWb")
-        .draw()
-        .map_err(&e)?;
+    let root = canvas(path, (800, 500))?;
+    let mut chart = axes(
+        &root,
+        path,
+        Frame::Figure,
+        "Stage 1: no-load flux vs magnet temperature",
+        ((x0, x1), (y0, y1)),
+        ("magnet temperature (thermocouple), °C", "vq* / ωe, mWb"),
+    )?;
     chart
         .draw_series(
             pts.iter()
@@ -105,12 +172,7 @@ pub fn flux(path: &Path, cal: &Calibration) -> Result {
         .map_err(&e)?
         .label("design values")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], PALETTE[2]));
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(&e)?;
+    legend(&mut chart, path, None)?;
     root.present().map_err(&e)?;
     Ok(())
 }
@@ -150,24 +212,15 @@ pub fn stage_residuals(path: &Path, cal: &Calibration) -> Result {
     }
     let (x0, x1) = finite_range(series.iter().flat_map(|(_, v)| v.iter().map(|p| p.0)));
     let (y0, y1) = finite_range(series.iter().flat_map(|(_, v)| v.iter().map(|p| p.1)));
-    let root = SVGBackend::new(path, (800, 500)).into_drawing_area();
-    root.fill(&WHITE).map_err(&e)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "Stages 2-3: Tpm − T̂ with the fitted parameters",
-            ("sans-serif", 20),
-        )
-        .margin(15)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(&e)?;
-    chart
-        .configure_mesh()
-        .x_desc("id (for id<0, iq=0) or iq (for id=0), A")
-        .y_desc("Tpm − T̂, K")
-        .draw()
-        .map_err(&e)?;
+    let root = canvas(path, (800, 500))?;
+    let mut chart = axes(
+        &root,
+        path,
+        Frame::Figure,
+        "Stages 2-3: Tpm − T̂ with the fitted parameters",
+        ((x0, x1), (y0, y1)),
+        ("id (for id<0, iq=0) or iq (for id=0), A", "Tpm − T̂, K"),
+    )?;
     for (k, (class, v)) in series.iter().enumerate() {
         let color = PALETTE[k % PALETTE.len()];
         chart
@@ -179,12 +232,7 @@ pub fn stage_residuals(path: &Path, cal: &Calibration) -> Result {
             .label(class.name())
             .legend(move |(x, y)| Circle::new((x, y), 3, color.filled()));
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(&e)?;
+    legend(&mut chart, path, None)?;
     root.present().map_err(&e)?;
     Ok(())
 }
@@ -240,25 +288,16 @@ pub fn dvq(path: &Path, cal: &Calibration, k: usize) -> Result {
             .map(|p| p.2)
             .chain(curves.iter().flatten().map(|p| p.1)),
     );
-    let root = SVGBackend::new(path, (800, 500)).into_drawing_area();
-    root.fill(&WHITE).map_err(&e)?;
+    let root = canvas(path, (800, 500))?;
     let rpm = speed * 60.0 / (std::f64::consts::TAU * r.pole_pairs as f64);
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            format!("ΔVq at {} °C, {:.0} min⁻¹", table.calibration_temp_c, rpm),
-            ("sans-serif", 20),
-        )
-        .margin(15)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(q0..q1, y0..y1)
-        .map_err(&e)?;
-    chart
-        .configure_mesh()
-        .x_desc("iq, A")
-        .y_desc("ΔVq, V")
-        .draw()
-        .map_err(&e)?;
+    let mut chart = axes(
+        &root,
+        path,
+        Frame::Figure,
+        format!("ΔVq at {} °C, {:.0} min⁻¹", table.calibration_temp_c, rpm),
+        ((q0, q1), (y0, y1)),
+        ("iq, A", "ΔVq, V"),
+    )?;
     for (j, &id) in id_levels.iter().enumerate() {
         let color = PALETTE[j % PALETTE.len()];
         chart
@@ -277,12 +316,7 @@ pub fn dvq(path: &Path, cal: &Calibration, k: usize) -> Result {
             )
             .map_err(&e)?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(&e)?;
+    legend(&mut chart, path, None)?;
     root.present().map_err(&e)?;
     Ok(())
 }
@@ -290,8 +324,7 @@ pub fn dvq(path: &Path, cal: &Calibration, k: usize) -> Result {
 /// Measured and estimated temperature over time, one panel per variant.
 pub fn holdout(path: &Path, h: &HoldoutRun) -> Result {
     let e = draw_err(path);
-    let root = SVGBackend::new(path, (900, 260 * h.runs.len().max(1) as u32)).into_drawing_area();
-    root.fill(&WHITE).map_err(&e)?;
+    let root = canvas(path, (900, 260 * h.runs.len().max(1) as u32))?;
     let panels = root.split_evenly((h.runs.len().max(1), 1));
     let (t0, t1) = finite_range(h.measured.iter().map(|p| p.0));
     let (m0, m1) = finite_range(h.measured.iter().map(|p| p.1));
@@ -310,22 +343,14 @@ pub fn holdout(path: &Path, h: &HoldoutRun) -> Result {
                 )
             })
             .unwrap_or_default();
-        let mut chart = ChartBuilder::on(panel)
-            .caption(
-                format!("{}{}", run.variant.name(), stats),
-                ("sans-serif", 16),
-            )
-            .margin(10)
-            .x_label_area_size(30)
-            .y_label_area_size(50)
-            .build_cartesian_2d(t0..t1, y0..y1)
-            .map_err(&e)?;
-        chart
-            .configure_mesh()
-            .x_desc("t, s")
-            .y_desc("°C")
-            .draw()
-            .map_err(&e)?;
+        let mut chart = axes(
+            panel,
+            path,
+            Frame::Panel,
+            format!("{}{}", run.variant.name(), stats),
+            ((t0, t1), (y0, y1)),
+            ("t, s", "°C"),
+        )?;
         chart
             .draw_series(LineSeries::new(
                 h.measured.iter().copied(),
@@ -350,14 +375,155 @@ pub fn holdout(path: &Path, h: &HoldoutRun) -> Result {
             .map_err(&e)?
             .label("estimated (valid samples)")
             .legend(move |(x, y)| Circle::new((x, y), 3, color.filled()));
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(&e)?;
+        legend(&mut chart, path, Some(SeriesLabelPosition::LowerRight))?;
     }
+    root.present().map_err(&e)?;
+    Ok(())
+}
+
+/// Diagnosis: residual per segment against the identified channel, before and after.
+pub fn residual_vs(
+    path: &Path,
+    d: &Diagnosis,
+    x_name: &str,
+    x_of: &dyn Fn(&SegmentPoint) -> f64,
+) -> Result {
+    let e = draw_err(path);
+    let before: Vec<(f64, f64)> = d.points.iter().map(|p| (x_of(p), p.residual_c)).collect();
+    let after: Vec<(f64, f64)> = d
+        .points
+        .iter()
+        .filter(|p| p.residual_after_c.is_finite())
+        .map(|p| (x_of(p), p.residual_after_c))
+        .collect();
+    let x = finite_range(before.iter().map(|p| p.0));
+    let y = finite_range(before.iter().chain(&after).map(|p| p.1));
+    let root = canvas(path, (900, 520))?;
+    let mut chart = axes(
+        &root,
+        path,
+        Frame::Figure,
+        format!("residual per steady segment vs {x_name}"),
+        (x, y),
+        (x_name, "estimate − thermocouple, °C"),
+    )?;
+    before_after_series(
+        &mut chart,
+        path,
+        &before,
+        &after,
+        "before (present model)",
+        "after (held out: fitted without the segment's block)",
+    )?;
+    legend(&mut chart, path, None)?;
+    root.present().map_err(&e)?;
+    Ok(())
+}
+
+/// Diagnosis: residual per segment over time, one panel per recording.
+pub fn residual_over_time(path: &Path, d: &Diagnosis) -> Result {
+    let e = draw_err(path);
+    let n = d.recordings.len().max(1);
+    let root = canvas(path, (900, 280 * n as u32))?;
+    let y = finite_range(
+        d.points
+            .iter()
+            .flat_map(|p| [p.residual_c, p.residual_after_c]),
+    );
+    for (r, panel) in root.split_evenly((n, 1)).iter().enumerate() {
+        let pts: Vec<&SegmentPoint> = d.points.iter().filter(|p| p.recording == r).collect();
+        let x = finite_range(pts.iter().map(|p| p.t_mid_s));
+        let name = d.recordings.get(r).map_or("", String::as_str);
+        let mut chart = axes(
+            panel,
+            path,
+            Frame::Panel,
+            format!("residual per segment: {name}"),
+            (x, y),
+            ("t, s", "°C"),
+        )?;
+        let before: Vec<(f64, f64)> = pts.iter().map(|p| (p.t_mid_s, p.residual_c)).collect();
+        let after: Vec<(f64, f64)> = pts
+            .iter()
+            .filter(|p| p.residual_after_c.is_finite())
+            .map(|p| (p.t_mid_s, p.residual_after_c))
+            .collect();
+        before_after_series(
+            &mut chart,
+            path,
+            &before,
+            &after,
+            "before",
+            "after (held out)",
+        )?;
+        legend(&mut chart, path, None)?;
+    }
+    root.present().map_err(&e)?;
+    Ok(())
+}
+
+/// Before as dots, after as crosses (after is left out when empty: no effect found).
+fn before_after_series<'a, DB: DrawingBackend + 'a>(
+    chart: &mut Chart<'a, DB>,
+    path: &Path,
+    before: &[(f64, f64)],
+    after: &[(f64, f64)],
+    before_label: &str,
+    after_label: &str,
+) -> Result {
+    let e = draw_err(path);
+    chart
+        .draw_series(before.iter().map(|&p| Circle::new(p, 3, BEFORE.filled())))
+        .map_err(&e)?
+        .label(before_label)
+        .legend(|(x, y)| Circle::new((x + 10, y), 3, BEFORE.filled()));
+    if !after.is_empty() {
+        chart
+            .draw_series(
+                after
+                    .iter()
+                    .map(|&p| Cross::new(p, 3, AFTER.stroke_width(2))),
+            )
+            .map_err(&e)?
+            .label(after_label)
+            .legend(|(x, y)| Cross::new((x + 10, y), 3, AFTER.stroke_width(2)));
+    }
+    Ok(())
+}
+
+/// Diagnosis: error of the filtered estimate over time on a never-fitted recording.
+pub fn diagnosis_holdout(path: &Path, h: &HoldoutResult) -> Result {
+    let e = draw_err(path);
+    let x = finite_range(h.trace.iter().map(|p| p.0));
+    let y = finite_range(h.trace.iter().flat_map(|p| [p.1, p.2]));
+    let root = canvas(path, (900, 400))?;
+    let mut chart = axes(
+        &root,
+        path,
+        Frame::Panel,
+        format!("estimate − thermocouple, valid steady samples: {}", h.data),
+        (x, y),
+        ("t, s", "°C"),
+    )?;
+    for (label, color, pick) in [
+        (
+            "before",
+            BEFORE,
+            (|p: &(f64, f64, f64)| p.1) as fn(&(f64, f64, f64)) -> f64,
+        ),
+        ("after", AFTER, |p: &(f64, f64, f64)| p.2),
+    ] {
+        chart
+            .draw_series(
+                h.trace
+                    .iter()
+                    .map(|p| Circle::new((p.0, pick(p)), 1, color.filled())),
+            )
+            .map_err(&e)?
+            .label(label)
+            .legend(move |(x, y)| Circle::new((x + 10, y), 3, color.filled()));
+    }
+    legend(&mut chart, path, None)?;
     root.present().map_err(&e)?;
     Ok(())
 }

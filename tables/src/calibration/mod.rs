@@ -15,7 +15,9 @@
 //!    over (speed, id, iq), scattered points to a grid ([`grid`]), with the inverter
 //!    model of eq. (7)(8) fitted to them ([`inverter_fit`]) when cross-validation says
 //!    that interpolates better.
-//! 5. **Scoring** ([`evaluate`]): the estimator run offline over a recording and its
+//! 5. **Channel references** ([`references`]): the mean of every other recorded
+//!    channel over each table's segments, stored in the model for later extensions.
+//! 6. **Scoring** ([`evaluate`]): the estimator run offline over a recording and its
 //!    error against the thermocouple on steady segments (`pmtemp estimate`, the report).
 //!
 //! ## One parameter set under the tables
@@ -38,6 +40,7 @@ pub mod inverter_fit;
 pub mod lsq;
 pub mod options;
 pub mod points;
+pub mod references;
 pub mod segments;
 pub mod stages;
 pub mod voltage_tables;
@@ -478,6 +481,19 @@ pub fn calibrate(
         }
     }
 
+    // Every segment a table was built from, whatever else it served: the conditions
+    // of the auxiliary channels under which that table is right.
+    let table_segments: Vec<(usize, &SegmentReport, &segments::Segment)> = points
+        .iter()
+        .zip(&point_use)
+        .filter(|(_, u)| u.dropped.is_none())
+        .filter_map(|(p, u)| {
+            let report = &recordings.get(p.recording)?.report;
+            Some((u.table?, report, report.segments.get(p.segment)?))
+        })
+        .collect();
+    let channel_references = references::calibration_references(&table_segments, n_tables);
+
     let model = CalibratedModel {
         motor_id: motor.motor_id.clone(),
         created: CreationInfo::now(format!(
@@ -496,7 +512,7 @@ pub fn calibrate(
         parameter_sigma_pct: [[ParameterSigma::ZERO; 2]; 4],
         tables: tables.iter().map(|t| t.table.clone()).collect(),
         extension: Default::default(),
-        channel_references: Vec::new(),
+        channel_references,
     };
     model.validate()?;
     Ok(Calibration {
@@ -537,6 +553,11 @@ impl Calibration {
                 m.parameters = self.fitted_sets.clone();
                 m.tables = vec![self.stage_constant_table()?];
             }
+        }
+        // One reference per remaining table; the single table of the design and fitted
+        // variants stands at the first table temperature, so it keeps the first.
+        for r in &mut m.channel_references {
+            r.per_table.truncate(m.tables.len());
         }
         m.validate()?;
         Ok(m)

@@ -53,12 +53,14 @@ pub mod candidates;
 pub mod fit;
 
 use crate::calibration::evaluate::{error_stats, run_estimator};
+use crate::calibration::references::OPERATING_POINT_CHANNELS as NOT_CANDIDATES;
+pub use crate::calibration::references::calibration_references;
 use crate::calibration::segments::{Segment, SegmentReport};
 use crate::calibration::{NoProgress, Progress};
 use crate::estimator::{ConfigError, Estimator, EstimatorConfig};
 use crate::extension::{
-    ChannelReference, ExtensionError, ExtensionTerm, MAX_EXTENSION_TERMS, ModelExtension,
-    Multiplier, MultiplierInputs, dead_time_dvq_v,
+    ExtensionError, ExtensionTerm, MAX_EXTENSION_TERMS, ModelExtension, Multiplier,
+    MultiplierInputs, dead_time_dvq_v,
 };
 use crate::model::CalibratedModel;
 use crate::recording::{Recording, names};
@@ -297,62 +299,6 @@ pub struct Diagnosis {
     /// The input model with the effect appended (the input model without one).
     #[serde(skip)]
     pub model: CalibratedModel,
-}
-
-/// Channels that are the operating point itself or not physical inputs.
-const NOT_CANDIDATES: &[&str] = &[
-    names::T_S,
-    names::T_MAGNET_C,
-    names::THETA_E_RAD,
-    names::ID_A,
-    names::IQ_A,
-    names::ID_REF_A,
-    names::IQ_REF_A,
-    names::VQ_REF_V,
-    names::OMEGA_E_RAD_S,
-    names::SPEED_RPM,
-];
-
-/// Channel references of a calibration: for every channel that is not the operating
-/// point itself, its mean over the segments each table was built from. `items` are
-/// (table, segment report, segment) of those segments. A channel missing from one of
-/// them, or a table without segments, gives no reference for that channel.
-pub fn calibration_references(
-    items: &[(usize, &SegmentReport, &Segment)],
-    tables: usize,
-) -> Vec<ChannelReference> {
-    let mut names_seen: Vec<&str> = Vec::new();
-    for (_, report, _) in items {
-        for n in &report.channel_names {
-            if !NOT_CANDIDATES.contains(&n.as_str()) && !names_seen.contains(&n.as_str()) {
-                names_seen.push(n);
-            }
-        }
-    }
-    let mut out = Vec::new();
-    'channel: for name in names_seen {
-        let mut sum = vec![0.0; tables];
-        let mut count = vec![0usize; tables];
-        for (k, report, seg) in items {
-            let Some(i) = report.channel_index(name) else {
-                continue 'channel;
-            };
-            let v = seg.means[i];
-            if *k >= tables || !v.is_finite() {
-                continue 'channel;
-            }
-            sum[*k] += v;
-            count[*k] += 1;
-        }
-        if count.contains(&0) {
-            continue;
-        }
-        out.push(ChannelReference {
-            channel: name.to_string(),
-            per_table: sum.iter().zip(&count).map(|(s, n)| s / *n as f64).collect(),
-        });
-    }
-    out
 }
 
 /// A sample with the segment's mean of every channel; `aux_names[k]` fills slot k.
