@@ -93,10 +93,10 @@ pub struct Args {
     /// Write loadtest.md, loadtest.json and the SVG figures into this directory.
     #[arg(long)]
     pub report: Option<PathBuf>,
-    /// SCHED_FIFO (and locked memory) for all three, downstream first: producer at P,
-    /// daemon P+1, subscriber P+2, so that each stage preempts the one feeding it as soon
-    /// as it has work (a producer's catch-up burst cannot hold back the daemon on a shared
-    /// CPU). Without privileges each logs a warning and runs normally.
+    /// SCHED_FIFO (and locked memory) for all three, from P to P+3: downstream first for
+    /// processes that sleep (producer P+1, daemon P+2, subscriber P+3), P for one that
+    /// polls, so that it never starves a process sharing its CPU. Without privileges each
+    /// logs a warning and runs normally.
     #[arg(long)]
     pub rt_priority: Option<u8>,
     /// CPUs of producer, daemon and subscriber, e.g. `0,1,0`.
@@ -215,9 +215,9 @@ fn orchestrate(args: &Args) -> Result<()> {
     positive(args.duration, "--duration")?;
     positive(args.cyclic_period_us, "--cyclic-period-us")?;
     if let Some(p) = args.rt_priority
-        && !(1..=97).contains(&p)
+        && !(1..=96).contains(&p)
     {
-        bail!("--rt-priority {p}: must be 1..=97 (the subscriber runs at P+2)");
+        bail!("--rt-priority {p}: must be 1..=96 (an event-driven subscriber runs at P+3)");
     }
     let transports: Vec<Transport> = match args.transport {
         TransportChoice::Iceoryx2 => vec![Transport::Iceoryx2],
@@ -295,7 +295,12 @@ fn orchestrate(args: &Args) -> Result<()> {
             )[0],
         };
         eprintln!("probing the machine floor ({} s per probe)", args.floor_s);
-        let f = lt::floor::measure(args.floor_s, args.rate, cpu, args.rt_priority);
+        let f = lt::floor::measure(
+            args.floor_s,
+            args.rate,
+            cpu,
+            args.rt_priority.map(|p| p + 1),
+        );
         eprintln!(
             "floor: frozen {} % of the time; reference sleeper at {} Hz misses {:.3} % of \
              its deadlines, {:.1} µs CPU per wake-up",

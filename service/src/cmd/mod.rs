@@ -1,4 +1,5 @@
-//! One module per `pmtemp` subcommand, each with its clap `Args` and a `run` function.
+//! One module per `pmtemp` subcommand, each with its clap `Args` and a `run` function;
+//! `common_input` holds the input options `calibrate` and `diagnose` share.
 
 pub mod calibrate;
 pub mod common_input;

@@ -11,6 +11,11 @@
 //! - A sample whose `timestamp_ns` is older than the staleness timeout on arrival counts
 //!   as late (it is still estimated; its estimate carries its own timestamp).
 //! - Estimates flagged `BAD_INPUT` or `OUT_OF_ORDER` count as invalid samples.
+//! - Silence while the daemon itself was frozen (it woke more than half a timeout later
+//!   than it asked to: a hypervisor descheduling the machine, a stopped process) does not
+//!   count: whatever froze the daemon most likely froze the producer too. The staleness
+//!   window restarts when the daemon runs again, so a producer that really died is found
+//!   one timeout later.
 //! - No sample within the staleness timeout: the drive becomes `Stale`, and an estimate
 //!   holding the last value, flagged `STALE_INPUT` and not `VALID`, is published at once
 //!   and then once per status period, so that waiting clients wake up and fail safe. The
@@ -77,6 +82,9 @@ pub struct DrivePipeline<E> {
     last_arrival_ns: Option<u64>,
     /// Producer timestamp of the newest sample.
     last_sample_timestamp_ns: Option<u64>,
+    /// Silence before this (daemon clock) does not count towards staleness: the daemon
+    /// was frozen until then.
+    watched_since_ns: u64,
     last_estimate: Option<TemperatureEstimate>,
     next_estimate_sequence: u64,
     started_ns: u64,
@@ -100,6 +108,7 @@ impl<E: SampleEstimator> DrivePipeline<E> {
             last_sequence: None,
             last_arrival_ns: None,
             last_sample_timestamp_ns: None,
+            watched_since_ns: 0,
             last_estimate: None,
             next_estimate_sequence: 0,
             started_ns: now_ns,
@@ -291,12 +300,30 @@ impl<E: SampleEstimator> DrivePipeline<E> {
         Some(estimate)
     }
 
+    /// The daemon woke `overslept_ns` later than it had asked to, at `now_ns`. More than
+    /// half a staleness timeout late, the silence so far is not the producer's doing (see
+    /// the module rules) and the staleness window restarts now. Returns whether it did.
+    pub fn excuse_own_freeze(&mut self, overslept_ns: u64, now_ns: u64) -> bool {
+        if self.state != DriveState::Running
+            || overslept_ns <= self.settings.staleness_timeout_ns / 2
+        {
+            return false;
+        }
+        self.watched_since_ns = now_ns;
+        tracing::info!(
+            "drive {}: the daemon was frozen for {:.1} ms; staleness window restarted",
+            self.drive_id,
+            overslept_ns as f64 / 1e6
+        );
+        true
+    }
+
     /// When the drive turns stale if no sample arrives before.
     pub fn stale_deadline_ns(&self) -> Option<u64> {
         match self.state {
             DriveState::Running => self
                 .last_arrival_ns
-                .map(|t| t + self.settings.staleness_timeout_ns),
+                .map(|t| t.max(self.watched_since_ns) + self.settings.staleness_timeout_ns),
             _ => None,
         }
     }
@@ -521,6 +548,27 @@ mod tests {
         let e = p.on_sample(&sample(0, 0, f64::NAN), 0).unwrap();
         assert!(!e.is_valid());
         assert_eq!(p.counters().samples_invalid, 1);
+    }
+
+    #[test]
+    fn a_freeze_of_the_daemon_itself_restarts_the_staleness_window() {
+        let mut p = pipeline(1);
+        p.on_sample(&sample(0, 0, 80.0), 0);
+        // Woke 20 ms late: within half the 50 ms timeout, an ordinary late wake-up.
+        assert!(!p.excuse_own_freeze(20 * MS, 45 * MS));
+        assert_eq!(p.stale_deadline_ns(), Some(50 * MS));
+        // Woke 80 ms late at 130 ms: the silence so far is not the producer's.
+        assert!(p.excuse_own_freeze(80 * MS, 130 * MS));
+        assert!(p.on_tick(130 * MS).is_none());
+        assert_eq!(p.state(), DriveState::Running);
+        // The true age is still reported.
+        assert_eq!(p.status(130 * MS).last_sample_age_ns, 130 * MS);
+        // A producer that really died is found one timeout after the daemon woke.
+        assert!(p.on_tick(179 * MS).is_none());
+        assert!(p.on_tick(180 * MS).is_some());
+        assert_eq!(p.state(), DriveState::Stale);
+        // Once stale, a freeze changes nothing.
+        assert!(!p.excuse_own_freeze(80 * MS, 300 * MS));
     }
 
     #[test]

@@ -576,6 +576,10 @@ impl Daemon<'_> {
                 .unwrap_or(u64::MAX)
                 .min(next_status)
                 .min(now + 100_000_000);
+            let before_wait = now_ns();
+            // When this pass means to run again; a wake-up much later than this is a
+            // freeze of the daemon itself (see `excuse_own_freeze`).
+            let mut planned_wake = before_wait;
             match self.config.wait {
                 WaitStrategy::Event if uds => {
                     polls.clear();
@@ -583,6 +587,7 @@ impl Daemon<'_> {
                     for port in ports.iter() {
                         port.uds_fds(&mut polls, &mut poll_is_listener);
                     }
+                    planned_wake = deadline;
                     uds::wait_pollfds(&mut polls, deadline.saturating_sub(now_ns()))
                         .context("waiting on the uds sockets failed")?;
                     let connecting = polls
@@ -596,6 +601,7 @@ impl Daemon<'_> {
                     }
                 }
                 WaitStrategy::Event => {
+                    planned_wake = deadline;
                     let timeout = Duration::from_nanos(deadline.saturating_sub(now_ns()));
                     if listeners.is_empty() {
                         std::thread::sleep(timeout);
@@ -647,6 +653,7 @@ impl Daemon<'_> {
                                 .saturating_sub(ahead_ns + lateness.estimate_ns())
                                 .min(deadline);
                             if target > now + MIN_SLEEP_NS {
+                                planned_wake = target;
                                 ipc::sleep_until_ns(target);
                                 lateness.observe(now_ns().saturating_sub(target), period_ns);
                             } else {
@@ -661,10 +668,16 @@ impl Daemon<'_> {
                             // Overdue or idle: back off from one period up to 1 ms so that
                             // a stopped producer does not cost a core.
                             idle_backoff_ns = (idle_backoff_ns * 2).clamp(period_ns, 1_000_000);
-                            ipc::sleep_until_ns((now + idle_backoff_ns).min(deadline));
+                            planned_wake = (now + idle_backoff_ns).min(deadline);
+                            ipc::sleep_until_ns(planned_wake);
                         }
                     }
                 }
+            }
+            let woke = now_ns();
+            let overslept = woke.saturating_sub(planned_wake.max(before_wait));
+            for p in self.pipelines.values_mut() {
+                p.excuse_own_freeze(overslept, woke);
             }
         };
         drop(_guards);

@@ -139,7 +139,7 @@ pub struct Settings {
     /// Each run gets a directory here (configuration, scenario, logs).
     pub work_dir: PathBuf,
     pub keep_logs: bool,
-    /// SCHED_FIFO: producer at this, daemon + 1, subscriber + 2 (downstream first).
+    /// SCHED_FIFO base priority; see [`priorities`].
     pub rt_priority: Option<u8>,
     /// CPUs of producer, daemon and subscriber; `None`: [`default_layout`].
     pub cpus: Option<[usize; 3]>,
@@ -251,12 +251,34 @@ fn wake_ahead_us(settings: &Settings, rate_hz: f64) -> f64 {
     settings.wake_ahead_us.clamp(0.0, 0.5 * 1e6 / rate_hz)
 }
 
+/// SCHED_FIFO priorities of producer, daemon and subscriber from the base `p`.
+///
+/// Processes that sleep until they have work go downstream first (producer `p + 1`,
+/// daemon `p + 2`, subscriber `p + 3`): each preempts the one feeding it as soon as it
+/// has work, so on a shared CPU a sample is carried through the whole pipeline before
+/// the producer publishes the next, and a producer's catch-up burst cannot hold back
+/// the daemon. A process that polls (poll or adaptive) never gives up its CPU by
+/// itself, so it gets `p`, below everything: whoever shares its CPU preempts it when
+/// woken, instead of waiting behind it forever.
+pub fn priorities(spec: &RunSpec, p: u8) -> [u8; 3] {
+    let daemon_polls = spec.wait != DaemonWait::Event;
+    let subscriber_polls = matches!(
+        spec.subscriber,
+        SubscriberMode::Poll | SubscriberMode::Adaptive
+    );
+    [
+        p + 1,
+        if daemon_polls { p } else { p + 2 },
+        if subscriber_polls { p } else { p + 3 },
+    ]
+}
+
 fn config_toml(namespace: &str, spec: &RunSpec, settings: &Settings, cpus: [usize; 3]) -> String {
     let mut rt = String::new();
     if let Some(p) = settings.rt_priority {
         rt.push_str(&format!(
             "sched_fifo_priority = {}\nlock_memory = true\n",
-            p + 1
+            priorities(spec, p)[1]
         ));
     }
     rt.push_str(&format!("cpu_affinity = [{}]\n", cpus[1]));
@@ -367,7 +389,7 @@ fn run_in(spec: &RunSpec, settings: &Settings, namespace: &str, dir: &Path) -> R
         sub_out.display().to_string(),
     ];
     if let Some(p) = settings.rt_priority {
-        sub_args.extend([s("--rt-priority"), s(p + 2)]);
+        sub_args.extend([s("--rt-priority"), s(priorities(spec, p)[2])]);
     }
     sub_args.extend([s("--cpus"), format!("{},{},{}", cpus[0], cpus[1], cpus[2])]);
     let mut sub = Kid::spawn("subscriber", exe, &sub_args, dir)?;
@@ -416,7 +438,11 @@ fn run_in(spec: &RunSpec, settings: &Settings, namespace: &str, dir: &Path) -> R
         prod_args.extend([s("--spin-us"), s(spin)]);
     }
     if let Some(p) = settings.rt_priority {
-        prod_args.extend([s("--rt-priority"), s(p), s("--lock-memory")]);
+        prod_args.extend([
+            s("--rt-priority"),
+            s(priorities(spec, p)[0]),
+            s("--lock-memory"),
+        ]);
     }
     prod_args.extend([s("--cpu"), s(cpus[0])]);
     let daemon_cpu0 = daemon.cpu_seconds().unwrap_or(0.0);
@@ -622,13 +648,27 @@ mod tests {
                 let text = config_toml("lt1-0", &spec(wait, rate), &settings(), [0, 1, 0]);
                 let c = crate::daemon::config::Config::from_toml_str(&text, Path::new("x.toml"))
                     .unwrap_or_else(|e| panic!("{text}\n{e}"));
-                assert_eq!(c.rt.sched_fifo_priority, Some(41));
+                let expected = if wait == DaemonWait::Event { 42 } else { 40 };
+                assert_eq!(c.rt.sched_fifo_priority, Some(expected));
                 assert_eq!(c.rt.cpu_affinity, Some(vec![1]));
             }
         }
         let sc = pmtemp_sim::Scenario::from_toml_str(&scenario_toml(2e5, 3.0)).unwrap();
         assert_eq!(sc.sample_rate_hz(), 2e5);
         assert!(sc.duration_s() >= 3.0);
+    }
+
+    #[test]
+    fn sleepers_go_downstream_first_and_pollers_below_everyone() {
+        let mut sp = spec(DaemonWait::Event, 2e4);
+        assert_eq!(priorities(&sp, 50), [51, 52, 53]);
+        sp.subscriber = SubscriberMode::Cyclic;
+        assert_eq!(priorities(&sp, 50), [51, 52, 53]);
+        sp.subscriber = SubscriberMode::Poll;
+        assert_eq!(priorities(&sp, 50), [51, 52, 50]);
+        sp.wait = DaemonWait::Adaptive;
+        sp.subscriber = SubscriberMode::Event;
+        assert_eq!(priorities(&sp, 50), [51, 50, 53]);
     }
 
     #[test]

@@ -198,6 +198,15 @@ fn latency_cells(l: Option<&LatencyStats>) -> String {
 }
 
 /// The Markdown report.
+/// A ratio with two significant digits below 1 (`0.04×`), one decimal above (`4.5×`).
+fn times(v: f64) -> String {
+    if v < 1.0 {
+        format!("{v:.2}×")
+    } else {
+        format!("{v:.1}×")
+    }
+}
+
 fn floor_markdown(m: &mut String, f: &FloorReport) {
     let _ = writeln!(
         m,
@@ -344,14 +353,13 @@ pub fn markdown(s: &Summary) -> String {
         for q in &s.ratios {
             let _ = writeln!(
                 m,
-                "| {} | {} | {} | {:.1}× | {:.1}× | {} |",
+                "| {} | {} | {} | {} | {} | {} |",
                 q.wait.name(),
                 q.subscriber.name(),
                 format_rate(q.rate_hz),
-                q.sample_to_estimate_p99,
-                q.sample_to_estimate_p999,
-                q.sample_to_subscriber_p99
-                    .map_or("—".into(), |v| format!("{v:.1}×"))
+                times(q.sample_to_estimate_p99),
+                times(q.sample_to_estimate_p999),
+                q.sample_to_subscriber_p99.map_or("—".into(), times)
             );
         }
     }

@@ -34,10 +34,11 @@ pub use source::{SampleSource, SourceSample};
 pub enum NotifyMode {
     /// After every sample.
     Every,
-    /// Once per wake-up: after the samples that were due, before waiting for the next
-    /// deadline (and every [`BATCH_NOTIFY_MAX`] samples of a catch-up burst). On time this
-    /// is once per sample, as `every`; when the rate exceeds what wake-ups can follow, or
-    /// after a stall, it is one wake-up of the daemon per burst instead of per sample.
+    /// Once per wake-up: right after a sample whose successor is not due yet, otherwise
+    /// after [`BATCH_NOTIFY_MAX`] samples of the burst (and always before waiting). On
+    /// time this is after every sample, as `every`; when the rate exceeds what wake-ups
+    /// can follow, or in the catch-up after a stall, the daemon wakes once per burst of
+    /// up to 16 samples instead of once per sample.
     Batch,
     /// Never (the daemon polls; saves one system call per sample).
     None,
@@ -340,7 +341,22 @@ pub fn run(
             Ok(sent) => {
                 match opts.notify {
                     NotifyMode::Every => sink.notify(&mut summary),
-                    NotifyMode::Batch => unnotified += 1,
+                    NotifyMode::Batch => {
+                        unnotified += 1;
+                        // With a fixed rate the next deadline is known now: if it is
+                        // still ahead, this sample ends the burst, so notify before the
+                        // next sample is computed rather than after.
+                        let next_due = match opts.pacing {
+                            Pacing::FixedRate { .. } => {
+                                pacer.is_due((sequence + 1).saturating_mul(period_ns))
+                            }
+                            Pacing::SourceTime { .. } => true,
+                        };
+                        if unnotified >= BATCH_NOTIFY_MAX || !next_due {
+                            sink.notify(&mut summary);
+                            unnotified = 0;
+                        }
+                    }
                     NotifyMode::None => {}
                 }
                 if let Sent::Dropped = sent {
