@@ -109,8 +109,9 @@ pub struct Args {
     /// The producer spins this long before each deadline instead of sleeping, µs.
     #[arg(long)]
     pub producer_spin_us: Option<f64>,
-    /// When the producer notifies an event-driven daemon: once per wake-up (`batch`, at
-    /// most 16 samples per notification) or after every sample.
+    /// When the producer notifies an event-driven daemon: after every sample, or `batch`
+    /// (the same while it keeps up, once per 16 samples while it is more than 16 periods
+    /// behind).
     #[arg(long, value_enum, default_value = "batch")]
     pub producer_notify: NotifyMode,
     /// Seconds of each machine-floor probe before the runs (freezes of each CPU, and a

@@ -38,8 +38,9 @@ pub struct Args {
     /// Stop after this many seconds of publishing.
     #[arg(long)]
     pub duration: Option<f64>,
-    /// When to notify `sample_events` (event-driven daemons wait for it): once per
-    /// wake-up (`batch`), after every sample, or never (polling daemons).
+    /// When to notify `sample_events` (event-driven daemons wait for it): after every
+    /// sample, `batch` (the same while the producer keeps up, once per 16 samples while it
+    /// is more than 16 periods behind), or never (polling daemons).
     #[arg(long, value_enum, default_value = "batch")]
     pub notify: NotifyMode,
     /// Spin this long before each deadline instead of sleeping (lower jitter, more CPU).

@@ -34,18 +34,20 @@ pub use source::{SampleSource, SourceSample};
 pub enum NotifyMode {
     /// After every sample.
     Every,
-    /// Once per wake-up: right after a sample whose successor is not due yet, otherwise
-    /// after [`BATCH_NOTIFY_MAX`] samples of the burst (and always before waiting). On
-    /// time this is after every sample, as `every`; when the rate exceeds what wake-ups
-    /// can follow, or in the catch-up after a stall, the daemon wakes once per burst of
-    /// up to 16 samples instead of once per sample.
+    /// After every sample while the producer keeps up; once per [`BATCH_NOTIFY_MAX`]
+    /// samples while it is more than that many periods behind its schedule (the rate
+    /// exceeds what per-sample wake-ups can follow, or it catches up after a stall), and
+    /// always before it waits. Measured (docs/loadtest/RESULTS.md): on time, waking the
+    /// daemon per sample gives the lowest latency; far behind, a wake-up per sample costs
+    /// more than the samples and the producer never catches up.
     Batch,
     /// Never (the daemon polls; saves one system call per sample).
     None,
 }
 
-/// Samples of a catch-up burst after which a `batch` producer notifies anyway, so that
-/// the daemon starts draining long before its buffer (`qos::SAMPLE_BUFFER`) could fill.
+/// Backlog (periods behind schedule) from which a `batch` producer notifies once per this
+/// many samples instead of after each: small enough that the daemon starts draining long
+/// before its buffer (`qos::SAMPLE_BUFFER`) could fill.
 pub const BATCH_NOTIFY_MAX: u32 = 16;
 
 /// How samples are paced.
@@ -343,16 +345,16 @@ pub fn run(
                     NotifyMode::Every => sink.notify(&mut summary),
                     NotifyMode::Batch => {
                         unnotified += 1;
-                        // With a fixed rate the next deadline is known now: if it is
-                        // still ahead, this sample ends the burst, so notify before the
-                        // next sample is computed rather than after.
-                        let next_due = match opts.pacing {
+                        // With a fixed rate the backlog is known now; a replay paced by
+                        // its own time stamps is notified per sample.
+                        let backlog = match opts.pacing {
                             Pacing::FixedRate { .. } => {
-                                pacer.is_due((sequence + 1).saturating_mul(period_ns))
+                                pacer.deadlines_passed((sequence + 1).saturating_mul(period_ns))
                             }
-                            Pacing::SourceTime { .. } => true,
+                            Pacing::SourceTime { .. } => 0,
                         };
-                        if unnotified >= BATCH_NOTIFY_MAX || !next_due {
+                        if unnotified >= BATCH_NOTIFY_MAX || backlog <= u64::from(BATCH_NOTIFY_MAX)
+                        {
                             sink.notify(&mut summary);
                             unnotified = 0;
                         }

@@ -65,6 +65,16 @@ impl Pacer {
         now_ns() >= self.start_ns.saturating_add(offset_ns)
     }
 
+    /// How many deadlines, from the one `offset_ns` after the start on, have passed: the
+    /// backlog of a producer whose next sample is due at `offset_ns`.
+    pub fn deadlines_passed(&self, offset_ns: u64) -> u64 {
+        let deadline = self.start_ns.saturating_add(offset_ns);
+        match now_ns().checked_sub(deadline) {
+            Some(late) => late / self.config.period_ns.max(1) + 1,
+            None => 0,
+        }
+    }
+
     /// Blocks until the deadline `offset_ns` after the start, then returns the lateness
     /// in nanoseconds (0 when on time). `interrupted` is polled while waiting so that a
     /// signal ends even a long wait promptly.
@@ -157,6 +167,17 @@ mod tests {
         let late = p.wait(2_000_000, &|| false);
         assert!(late < 1_000_000 || p.stats().missed == 2);
         assert_eq!(p.stats().resyncs, 1);
+    }
+
+    #[test]
+    fn the_backlog_counts_passed_deadlines() {
+        let p = pacer(1_000_000);
+        assert_eq!(p.deadlines_passed(1_000_000_000), 0, "a second ahead");
+        let mut late = pacer(1_000_000);
+        late.start_ns -= 10_500_000;
+        // Deadlines at 0, 1, ..., 10 ms after the start have passed: eleven.
+        assert_eq!(late.deadlines_passed(0), 11);
+        assert_eq!(late.deadlines_passed(5_000_000), 6);
     }
 
     #[test]
