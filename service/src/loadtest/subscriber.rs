@@ -6,7 +6,10 @@
 //! producer and daemon on `CLOCK_MONOTONIC`), sample→subscriber is the arrival time here
 //! minus `sample_timestamp_ns`. The cyclic mode is a 1 kHz protection task instead: each
 //! tick it takes whatever arrived and records the age of the newest estimate (now −
-//! `sample_timestamp_ns`), which is what protection code acts on.
+//! `sample_timestamp_ns`), which is what protection code acts on. A tick's age counts
+//! once a later sample shows the stream was still running at that tick: the ticks after
+//! the producer's last sample (until the orchestrator stops this process) measure the
+//! end of the run, not the pipeline, and are only counted (`cyclic_ticks_after_stream`).
 //!
 //! The process prints `READY` on stdout once it is connected, and on SIGTERM/SIGINT
 //! writes its [`SubscriberReport`] as JSON to the `--out` file and exits.
@@ -92,6 +95,9 @@ pub struct SubscriberReport {
     pub cyclic_ticks: u64,
     /// Cyclic ticks that started more than one period late.
     pub cyclic_late_ticks: u64,
+    /// Cyclic ticks after the last sample of the stream (their ages are not recorded).
+    #[serde(default)]
+    pub cyclic_ticks_after_stream: u64,
     /// The daemon's counters from its last status.
     pub daemon: Option<DaemonCounters>,
     /// Times the uds socket closed under the subscriber (the daemon stopped).
@@ -107,7 +113,13 @@ struct Recorder {
     report: SubscriberReport,
     last_estimate_sequence: Option<u64>,
     newest: Option<TemperatureEstimate>,
+    /// Cyclic ticks (time, age) not yet confirmed by a later sample.
+    pending_ages: std::collections::VecDeque<(u64, u64)>,
 }
+
+/// Unconfirmed ticks kept; a stream silent for longer than this many ticks (10 s at
+/// 1 kHz) has ended, and older ticks are dropped as after-stream ticks.
+const MAX_PENDING_AGES: usize = 10_000;
 
 impl Recorder {
     fn on_estimate(&mut self, e: &TemperatureEstimate, rx_ns: u64, delivery: bool) {
@@ -140,6 +152,26 @@ impl Recorder {
                 .record_ns(rx_ns.saturating_sub(e.sample_timestamp_ns));
         }
         self.newest = Some(*e);
+        while let Some(&(tick_ns, age_ns)) = self.pending_ages.front() {
+            if tick_ns > e.sample_timestamp_ns {
+                break;
+            }
+            self.age.record_ns(age_ns);
+            self.pending_ages.pop_front();
+        }
+    }
+
+    /// Cyclic tick at `now_ns`: the age of the newest estimate, recorded once a later
+    /// sample confirms the stream was running.
+    fn on_tick(&mut self, now_ns: u64) {
+        if let Some(e) = self.newest {
+            if self.pending_ages.len() == MAX_PENDING_AGES {
+                self.pending_ages.pop_front();
+                self.report.cyclic_ticks_after_stream += 1;
+            }
+            self.pending_ages
+                .push_back((now_ns, now_ns.saturating_sub(e.sample_timestamp_ns)));
+        }
     }
 }
 
@@ -369,9 +401,7 @@ pub fn run(opts: &SubscriberOptions, stop: &AtomicBool) -> Result<SubscriberRepo
                     rec.report.cyclic_late_ticks += 1;
                 }
                 drain(&mut source, &mut rec, false)?;
-                if let Some(e) = rec.newest {
-                    rec.age.record_ns(now.saturating_sub(e.sample_timestamp_ns));
-                }
+                rec.on_tick(now);
                 status.poll(now);
                 next += period;
                 if next <= now {
@@ -386,6 +416,7 @@ pub fn run(opts: &SubscriberOptions, stop: &AtomicBool) -> Result<SubscriberRepo
     status.next_check_ns = 0;
     status.poll(now_ns());
 
+    rec.report.cyclic_ticks_after_stream += rec.pending_ages.len() as u64;
     let mut report = rec.report;
     report.sample_to_estimate = rec.to_estimate.summary();
     if opts.mode == SubscriberMode::Cyclic {
@@ -442,5 +473,24 @@ mod tests {
         assert_eq!(s.count, 3);
         assert!((s.max_us - 2.0).abs() < 0.01);
         assert!((r.to_subscriber.summary().max_us - 4.0).abs() < 0.01);
+    }
+
+    #[test]
+    fn cyclic_ages_count_only_while_the_stream_runs() {
+        let mut r = Recorder::default();
+        r.on_tick(500); // before the first estimate: nothing to age
+        r.on_estimate(&est(0, 0, 1_000, 1_500), 2_000, false);
+        r.on_tick(3_000); // age 2 µs, confirmed by the sample at 4 µs
+        r.on_estimate(&est(1, 1, 4_000, 4_500), 5_000, false);
+        // A 50 µs stall inside the stream still counts in full once samples resume.
+        r.on_tick(54_000);
+        r.on_estimate(&est(2, 2, 60_000, 60_500), 61_000, false);
+        // The stream ended at 60 µs: these ticks age without bound and must not count.
+        r.on_tick(100_000);
+        r.on_tick(900_000);
+        let ages = r.age.summary();
+        assert_eq!(ages.count, 2);
+        assert!((ages.max_us - 50.0).abs() < 0.1, "{ages:?}");
+        assert_eq!(r.pending_ages.len(), 2);
     }
 }
