@@ -4,52 +4,12 @@
 //! channel the extension reads (`BAD_INPUT`).
 
 mod common;
+mod counting_alloc;
 
 use common::{analytic_sample, two_table_model};
 use pmtemp_shared::{InverterSample, channel};
 use pmtemp_tables::extension::{ExtensionTerm, ModelExtension, Multiplier};
 use pmtemp_tables::{Estimator, EstimatorConfig};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
-
-struct Counting;
-
-static HEAP_CALLS: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    // Only the measuring thread counts, so the test harness cannot interfere.
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-fn count() {
-    if COUNTING.with(|c| c.get()) {
-        HEAP_CALLS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-// SAFETY: forwards every call unchanged to the system allocator.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        count();
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 fn term(channel: Option<&str>, reference: &[f64], multiplier: Multiplier, c: f64) -> ExtensionTerm {
     ExtensionTerm {
@@ -115,25 +75,15 @@ fn steps_with_an_extension_allocate_nothing() {
     let mut valid = 0usize;
     let mut bad = 0usize;
 
-    COUNTING.with(|c| c.set(true));
-    let before = HEAP_CALLS.load(Ordering::Relaxed);
-    for s in &samples {
-        let e = est.step(s);
-        valid += e.is_valid() as usize;
-        bad += (e.flags & pmtemp_shared::flags::BAD_INPUT != 0) as usize;
-    }
-    let after = HEAP_CALLS.load(Ordering::Relaxed);
-    COUNTING.with(|c| c.set(false));
+    let heap_calls = counting_alloc::heap_calls_during(|| {
+        for s in &samples {
+            let e = est.step(s);
+            valid += e.is_valid() as usize;
+            bad += (e.flags & pmtemp_shared::flags::BAD_INPUT != 0) as usize;
+        }
+    });
 
-    // The counter works: a Vec allocation in this thread is seen.
-    COUNTING.with(|c| c.set(true));
-    let probe = std::hint::black_box(vec![1u8; 16]);
-    let probed = HEAP_CALLS.load(Ordering::Relaxed);
-    COUNTING.with(|c| c.set(false));
-    drop(probe);
-
-    assert_eq!(after - before, 0, "step allocated {} times", after - before);
-    assert!(probed > after, "the counting allocator saw nothing");
+    assert_eq!(heap_calls, 0, "step allocated {heap_calls} times");
     assert!(valid > 7000, "{valid} valid");
     assert_eq!(
         bad, 20,

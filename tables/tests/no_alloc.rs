@@ -4,51 +4,11 @@
 //! gap, both selection modes).
 
 mod common;
+mod counting_alloc;
 
 use common::{analytic_sample, two_table_model};
 use pmtemp_shared::{InverterSample, SelectionMode};
 use pmtemp_tables::{Estimator, EstimatorConfig};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
-
-struct Counting;
-
-static HEAP_CALLS: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    // Only the measuring thread counts, so the test harness cannot interfere.
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-fn count() {
-    if COUNTING.with(|c| c.get()) {
-        HEAP_CALLS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-// SAFETY: forwards every call unchanged to the system allocator.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        count();
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 #[test]
 fn ten_thousand_steps_allocate_nothing() {
@@ -99,33 +59,20 @@ fn ten_thousand_steps_allocate_nothing() {
     let mut checksum = 0.0;
     let mut valid = 0usize;
 
-    COUNTING.with(|c| c.set(true));
-    let before = HEAP_CALLS.load(Ordering::Relaxed);
-    for est in &mut estimators {
-        for s in &samples {
-            let e = est.step(s);
-            valid += e.is_valid() as usize;
-            if e.t_magnet_filtered_c.is_finite() {
-                checksum += e.t_magnet_filtered_c;
+    let heap_calls = counting_alloc::heap_calls_during(|| {
+        for est in &mut estimators {
+            for s in &samples {
+                let e = est.step(s);
+                valid += e.is_valid() as usize;
+                if e.t_magnet_filtered_c.is_finite() {
+                    checksum += e.t_magnet_filtered_c;
+                }
             }
+            est.reset();
         }
-        est.reset();
-    }
-    let after = HEAP_CALLS.load(Ordering::Relaxed);
-    COUNTING.with(|c| c.set(false));
+    });
 
-    // The counter works: a Vec allocation in this thread is seen.
-    COUNTING.with(|c| c.set(true));
-    let probe = std::hint::black_box(vec![1u8; 16]);
-    let probed = HEAP_CALLS.load(Ordering::Relaxed);
-    COUNTING.with(|c| c.set(false));
-    drop(probe);
-
-    assert_eq!(after - before, 0, "heap calls during 20 000 steps");
-    assert!(
-        probed > after,
-        "the counting allocator must see allocations"
-    );
+    assert_eq!(heap_calls, 0, "heap calls during 20 000 steps");
     assert!(checksum.is_finite() && checksum > 0.0);
     assert!(valid > 0, "the stream includes valid estimates");
 }

@@ -18,7 +18,8 @@ pub struct InputArgs {
     /// Read columns named differently: TARGET=SOURCE[*FACTOR] (repeatable, or a comma list).
     #[arg(long, value_name = "TARGET=SOURCE")]
     pub columns: Vec<String>,
-    /// Daemon configuration whose estimator settings of `--drive` score the recordings.
+    /// Daemon configuration (`pmtemp serve --config`): the estimator settings and
+    /// auxiliary channel names of `--drive`, exactly as the daemon would use them.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Drive of `--config` whose settings to use.

@@ -17,8 +17,9 @@ use pmtemp_tables::calibration::segments::{self, SegmentReport, SteadyOptions};
 use pmtemp_tables::recording::Recording;
 use pmtemp_tables::{CalibratedModel, Estimator, EstimatorConfig};
 
+use super::common_input::InputArgs;
 use crate::daemon::builtin;
-use crate::recording::{self as rec_io, ColumnMap, ReadOptions};
+use crate::recording::{self as rec_io};
 
 #[derive(Debug, clap::Args)]
 #[command(arg_required_else_help = true)]
@@ -35,22 +36,11 @@ pub struct Args {
     /// Print the error summary as JSON instead of text.
     #[arg(long)]
     pub json: bool,
-    /// Read columns named differently: TARGET=SOURCE[*FACTOR] (repeatable, or a comma list).
-    #[arg(long, value_name = "TARGET=SOURCE")]
-    pub columns: Vec<String>,
     /// Pole pairs for recordings that give `speed_rpm` (default: the tables' pole pairs).
     #[arg(long)]
     pub pole_pairs: Option<u32>,
-    /// Daemon configuration (`pmtemp serve --config`): its estimator settings and
-    /// auxiliary channel names of `--drive` are used, exactly as the daemon would.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Drive of `--config` whose settings to use.
-    #[arg(long, default_value_t = 0)]
-    pub drive: u32,
-    /// Override an estimator setting, e.g. `--set filter_time_constant_s=0.3` (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub set: Vec<String>,
+    #[command(flatten)]
+    pub input: InputArgs,
 }
 
 /// Estimator settings and auxiliary channel names, as the daemon would use them.
@@ -229,15 +219,11 @@ pub fn run_over(
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let model = load_tables(&args.tables)?;
-    let setup = resolve_estimator(args.config.as_deref(), args.drive, &args.set)?;
+    let setup = args.input.estimator()?;
     let pole_pairs = args
         .pole_pairs
         .unwrap_or(model.parameters.sets[3][0].pole_pairs);
-    let opts = ReadOptions {
-        column_map: ColumnMap::parse(&args.columns)?,
-        pole_pairs: Some(pole_pairs),
-        ..ReadOptions::default()
-    };
+    let opts = args.input.read_options(pole_pairs)?;
     let rec = rec_io::read(&args.data, &opts)?;
     if rec.is_empty() {
         bail!("{}: the recording has no rows", args.data.display());

@@ -693,30 +693,25 @@ mod tests {
             }),
             ..Default::default()
         };
-        let cpu = CpuUsage::default();
+        let eval = |spec: &RunSpec, sub: &SubscriberReport| {
+            let cpu = CpuUsage::default();
+            evaluate(
+                spec,
+                ([0, 0, 0], None),
+                producer.clone(),
+                sub.clone(),
+                cpu,
+                0.0,
+                0.0,
+            )
+        };
         let s = spec(DaemonWait::Event, 2e4);
-        let r = evaluate(
-            &s,
-            ([0, 0, 0], None),
-            producer.clone(),
-            sub.clone(),
-            cpu,
-            0.0,
-            0.0,
-        );
+        let r = eval(&s, &sub);
         assert!(r.zero_loss && r.sustained);
         assert!((r.deadline_miss_pct - 0.1).abs() < 1e-12);
         assert!((r.achieved_rate_hz - 2e4).abs() < 1e-6);
         sub.unique_samples = 990;
-        let r = evaluate(
-            &s,
-            ([0, 0, 0], None),
-            producer.clone(),
-            sub.clone(),
-            cpu,
-            0.0,
-            0.0,
-        );
+        let r = eval(&s, &sub);
         assert_eq!(r.missing_at_subscriber, 10);
         assert!(!r.zero_loss);
         // The cyclic subscriber only wants the newest estimate.
@@ -724,23 +719,12 @@ mod tests {
             subscriber: SubscriberMode::Cyclic,
             ..s
         };
-        assert!(
-            evaluate(
-                &cyc,
-                ([0, 0, 0], None),
-                producer.clone(),
-                sub.clone(),
-                cpu,
-                0.0,
-                0.0
-            )
-            .zero_loss
-        );
+        assert!(eval(&cyc, &sub).zero_loss);
         sub.daemon = Some(subscriber::DaemonCounters {
             samples_in: 997,
             ..Default::default()
         });
-        let r = evaluate(&cyc, ([0, 0, 0], None), producer, sub, cpu, 0.0, 0.0);
+        let r = eval(&cyc, &sub);
         assert_eq!(r.lost_samples, 3);
         assert!(!r.zero_loss);
     }
