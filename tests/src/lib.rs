@@ -73,6 +73,28 @@ pub fn pmtemp_bin() -> &'static Path {
     })
 }
 
+/// Simulator scenario of one steady operating point (3000 min⁻¹, id −100 A, iq 160 A,
+/// magnet about 60 °C), so that the estimator settles in its minimum time.
+pub const STEADY_SCENARIO: &str = r#"
+name = "steady"
+description = "3000 min^-1, id -100 A, iq 160 A, magnet about 60 degC"
+seed = 7
+sample_rate_hz = 20000
+
+[thermal]
+coolant_c = 60
+initial_magnet_c = 60
+initial_winding_c = 60
+initial_heatsink_c = 60
+
+[[steps]]
+label = "steady"
+speed_rpm = 3000
+id_a = -100
+iq_a = 160
+hold_s = 60
+"#;
+
 /// A namespace no other test (or earlier run) uses.
 pub fn unique_namespace(tag: &str) -> String {
     let nanos = std::time::SystemTime::now()

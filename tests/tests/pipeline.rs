@@ -58,27 +58,6 @@ shuffle = true
 repeat = 1
 "#;
 
-/// One steady operating point, so that the estimator settles in its minimum time.
-const STEADY: &str = r#"
-name = "steady"
-description = "3000 min^-1, id -100 A, iq 160 A, magnet about 60 degC"
-seed = 7
-sample_rate_hz = 20000
-
-[thermal]
-coolant_c = 60
-initial_magnet_c = 60
-initial_winding_c = 60
-initial_heatsink_c = 60
-
-[[steps]]
-label = "steady"
-speed_rpm = 3000
-id_a = -100
-iq_a = 160
-hold_s = 60
-"#;
-
 fn daemon(dir: &std::path::Path, namespace: &str, extra: &str) -> Proc {
     let config = write_config(dir, namespace, 0, extra);
     Proc::pmtemp(
@@ -364,7 +343,7 @@ fn killed_producer_makes_the_drive_stale_and_protection_fail_safe_and_a_new_one_
     let mut prot = protection();
     let _rt = realtime_thread(30);
     let scenario = dir.path().join("steady.toml");
-    std::fs::write(&scenario, STEADY).unwrap();
+    std::fs::write(&scenario, pmtemp_tests::STEADY_SCENARIO).unwrap();
     let start_producer = |name: &str| {
         Proc::pmtemp(
             name,

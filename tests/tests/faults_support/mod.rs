@@ -60,25 +60,7 @@ pub fn serve(dir: &Path, name: &str, config: &Path, check: bool) -> Proc {
 }
 
 /// One steady operating point (3000 min⁻¹, id −100 A, iq 160 A, magnet 60 °C).
-pub const STEADY: &str = r#"
-name = "steady"
-description = "3000 min^-1, id -100 A, iq 160 A, magnet about 60 degC"
-seed = 7
-sample_rate_hz = 20000
-
-[thermal]
-coolant_c = 60
-initial_magnet_c = 60
-initial_winding_c = 60
-initial_heatsink_c = 60
-
-[[steps]]
-label = "steady"
-speed_rpm = 3000
-id_a = -100
-iq_a = 160
-hold_s = 60
-"#;
+pub const STEADY: &str = pmtemp_tests::STEADY_SCENARIO;
 
 pub fn steady_scenario(dir: &Path) -> PathBuf {
     let path = dir.join("steady.toml");
