@@ -102,9 +102,14 @@ pub mod flags {
     pub const SETTLING: u32 = 1 << 6;
     /// The sample's timestamp went backwards or its sequence repeated.
     pub const OUT_OF_ORDER: u32 = 1 << 7;
+    /// The thermal model carried the estimate: no voltage-model measurement entered it
+    /// recently (standstill, low speed, a transient, a gap). The value is a prediction
+    /// whose `uncertainty_c` grows with the time since the last measurement; it may be
+    /// `VALID` while that uncertainty stays within the estimator's limit.
+    pub const PREDICTED: u32 = 1 << 8;
 
     /// Every flag bit with its name, in bit order.
-    pub const FLAG_NAMES: [(u32, &str); 8] = [
+    pub const FLAG_NAMES: [(u32, &str); 9] = [
         (VALID, "VALID"),
         (LOW_SPEED, "LOW_SPEED"),
         (TRANSIENT, "TRANSIENT"),
@@ -113,10 +118,11 @@ pub mod flags {
         (STALE_INPUT, "STALE_INPUT"),
         (SETTLING, "SETTLING"),
         (OUT_OF_ORDER, "OUT_OF_ORDER"),
+        (PREDICTED, "PREDICTED"),
     ];
 
     /// Displays a flag set as `NAME|NAME`, `none` when empty, and unknown bits as hex
-    /// (`VALID|0x100`), without allocating, so protection code can log it on its hot path.
+    /// (`VALID|0x1000`), without allocating, so protection code can log it on its hot path.
     #[derive(Debug, Clone, Copy, PartialEq, Eq)]
     pub struct FlagNames(pub u32);
 
