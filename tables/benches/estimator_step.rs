@@ -58,6 +58,7 @@ fn model() -> CalibratedModel {
         tables,
         extension: Default::default(),
         channel_references: Vec::new(),
+        thermal: None,
     }
 }
 

@@ -9,65 +9,87 @@
 //! 1. **Order.** A timestamp that does not increase sets `OUT_OF_ORDER`. An equal one
 //!    (a repeated sample) changes nothing. An earlier one re-anchors the time base to
 //!    it and starts a transient hold-off, since nothing is known about what happened in
-//!    between. A gap longer than `max_sample_gap_s` restarts the slew detector and the
-//!    filter: the held value stays on the output, flagged `SETTLING`, and the next
-//!    usable raw value re-initialises the filter.
+//!    between. A gap longer than `max_sample_gap_s` restarts the slew detector, the
+//!    current derivative and the voltage model's filters; the fusion filter predicts
+//!    across the gap (its uncertainty grows with it) and is restarted only after
+//!    `max_prediction_gap_s`.
 //! 2. **Input.** Currents, voltage references and speed must be finite and within the
-//!    plausibility limits; otherwise `BAD_INPUT`. The currents are the references
-//!    id*, iq* when `channel::CURRENT_REF` is set (eq. 4: the calibration used them
-//!    too), else the measured id, iq. The measured currents are checked either way.
-//! 3. **Transient.** A first-order "dirty derivative" (time constant
-//!    `slew_filter_time_constant_s`) of the current vector and of the speed is compared
-//!    with `max_current_slew_a_per_s` and `max_speed_slew_rad_s2`. Exceeding either sets
-//!    `TRANSIENT` for this sample and for `transient_holdoff_s` after the last excess.
-//! 4. **Low speed.** |ωe| < `min_speed_rad_s` sets `LOW_SPEED`; eq. (3) divides by ωe
+//!    plausibility limits; otherwise `BAD_INPUT`. The measured currents are checked
+//!    either way.
+//! 3. **Dynamics and transients.** The measured current's derivative comes from the
+//!    last two samples; eq. (3) is evaluated at their midpoint, with vq* read
+//!    `voltage_ref_delay_samples` earlier (a digital controller applies its reference
+//!    about 1.5 periods after it sampled the current; 0 for the simulator). A dirty
+//!    derivative (time constant `slew_filter_time_constant_s`) of the measured current
+//!    vector and of the speed is compared with `max_current_slew_a_per_s` and
+//!    `max_speed_slew_rad_s2`: beyond them the backward difference no longer stands
+//!    for the derivative the voltage saw, and the sample is `TRANSIENT` for
+//!    `transient_holdoff_s` after the last excess.
+//! 4. **Operating point.** The current references id*, iq* when `channel::CURRENT_REF`
+//!    is set and the measured currents (smoothed by the slew detector) are within
+//!    `current_tracking_tolerance_a` of them (eq. 4: the calibration used them); else
+//!    the measured currents, so a current that moves under a constant reference
+//!    (start-up, a saturated controller) is seen as it is.
+//! 5. **Low speed.** |ωe| < `min_speed_rad_s` sets `LOW_SPEED`; eq. (3) divides by ωe
 //!    and is not evaluated.
-//! 5. **Eq. (3)** with the parameter set of the present (id, iq), each table's ΔVq
-//!    and, when the model has an extension ([`crate::extension`]), each table's
-//!    extension terms. A sample that lacks a channel a term reads (validity bit clear)
-//!    or carries a non-finite value there is `BAD_INPUT`: the extended model cannot be
-//!    evaluated, and falling back to the model without the term would be silently
-//!    wrong by the very effect the term describes. Temperature terms are evaluated at
-//!    the table's estimate with the other terms, in one step.
-//!    A table lookup that clamps sets `OUT_OF_RANGE`. That alone does not invalidate:
-//!    tables are smooth near their edges and the inverter model extrapolates. Only a
-//!    speed more than `speed_range_margin_rad_s` or a current more than
-//!    `current_range_margin_a` outside a table's grid makes the sample unusable. A raw
-//!    estimate outside `[min_plausible_temp_c, max_plausible_temp_c]` sets `BAD_INPUT`,
-//!    except under `TRANSIENT`: eq. (3) holds in the steady state only, so at a current
-//!    step the raw estimate is far off by nature (L·di/dt, the current controller's vq*
-//!    swing); the sample is then `TRANSIENT` alone and is not used either.
-//! 6. **Selection** among tables by [`SelectionMode`]: [`select_nearest`] (paper,
+//! 6. **Eq. (3)** with the dynamic q-axis term, vq* − Ra iq − Lq diq/dt − (Ld id + Φn)
+//!    ωe − ΔVq, the parameter set of the present (id, iq), each table's ΔVq and, when
+//!    the model has an extension ([`crate::extension`]), each table's extension terms.
+//!    A sample that lacks a channel a term reads, or carries a non-finite value there,
+//!    is `BAD_INPUT`: falling back to the model without the term would be silently
+//!    wrong by the very effect the term describes. `OUT_OF_RANGE` is set when a lookup
+//!    lies more than `speed_axis_tolerance_rad_s` beyond the speed axis or more than
+//!    1 A beyond a current axis (speed noise at an edge node is not "out of range").
+//!    Only more than `speed_range_margin_rad_s` / `current_range_margin_a` outside
+//!    makes the sample unusable.
+//! 7. **Selection** among tables by [`SelectionMode`]: [`select_nearest`] (paper,
 //!    Fig. 6) or [`blend`] (continuous, width `blend_width_c`).
-//! 7. **Filter.** A usable raw value enters a first-order low-pass,
-//!    `y += dt/(τ + dt) · (raw − y)`, with dt from the timestamps; the first usable value
-//!    initialises it. τ = `filter_time_constant_s` must be long against the dead-time
-//!    ripple at 6·fe (191 Hz at the default minimum speed of 200 rad/s, which the 1 s
-//!    default attenuates about 1200-fold, more at higher speed), and short against the
-//!    magnet's thermal time constant (minutes). `SETTLING` stays set until `settle_time_s` of usable input
-//!    has passed through the filter since its (re)start.
+//! 8. **Plausibility** is judged on a pre-filtered value (time constant
+//!    `plausibility_filter_time_constant_s`): one raw sample carries the 6·fe
+//!    dead-time ripple, tens of kelvin at low speed, and cutting one side of it would
+//!    bias everything after. A pre-filtered value outside
+//!    `[min_plausible_temp_c, max_plausible_temp_c]` sets `BAD_INPUT`, except under
+//!    `TRANSIENT`.
+//! 9. **Voltage-model filter.** A usable raw value enters a first-order low-pass of
+//!    time constant `filter_time_constant_s` that starts as a growing-window mean
+//!    (gain max(dt/(τ+dt), 1/n)), so no single noisy sample seeds it.
+//! 10. **Fusion** (`fusion = true`, the default; [`crate::fusion`]). Every
+//!    `fusion_interval_s` the usable raw values of the block are averaged into one
+//!    measurement of the magnet temperature, with the scatter of successive block
+//!    means as its variance; a Kalman filter over the thermal model of the table file
+//!    (or a random walk when there is none) predicts across the block and takes the
+//!    measurement, and the winding sensor when the drive has one. At standstill, at
+//!    low speed, in transients and across gaps the thermal model carries the estimate
+//!    alone (`PREDICTED`), and its variance grows.
 //!
 //! ## What is output
-//! * `flags`: every reason that applies; `VALID` exactly when this sample was usable,
-//!   the filter is initialised and settled. `STALE_INPUT` is never set here (the daemon
-//!   owns the staleness timeout).
-//! * `t_magnet_filtered_c`, `uncertainty_c`: the filter state after this sample; held
-//!   unchanged by unusable samples; NaN until the first usable sample after
-//!   construction or [`Estimator::reset`].
+//! * `flags`: every reason that applies to this sample, and `VALID` when the output
+//!   may be used. With fusion: the filter has started, `uncertainty_c` is at most
+//!   `max_valid_uncertainty_c`, and the sample itself is not `BAD_INPUT` or
+//!   `OUT_OF_ORDER`; a `TRANSIENT`, `LOW_SPEED` or `PREDICTED` sample can be `VALID`.
+//!   `SETTLING` until the fusion filter has its first measurement. Without fusion:
+//!   `VALID` exactly when this sample was usable and the low-pass has had
+//!   `settle_time_s` of usable input since its (re)start. `STALE_INPUT` is never set
+//!   here (the daemon owns the staleness timeout).
+//! * `t_magnet_filtered_c`: the fused estimate (without fusion: the low-pass); NaN
+//!   until the first measurement after construction or [`Estimator::reset`].
+//! * `uncertainty_c`: one sigma. The voltage model's systematic part is the
+//!   sensitivity of eq. (3) at the operating point times the model's sigmas (the
+//!   table's `sigma_v`, weighted in blend mode, and the parameter set's
+//!   `parameter_sigma_pct`) in quadrature, low-passed like the estimate (the errors it
+//!   describes are systematic and do not average out); with fusion the filter's own
+//!   variance is added to it in quadrature, so it grows while the thermal model
+//!   predicts alone.
 //! * `t_magnet_raw_c`, `t_magnet_per_table_c[..table_count]`: eq. (3) of this sample,
 //!   also under `TRANSIENT` and `OUT_OF_RANGE` (for diagnosis); NaN when eq. (3) was not
 //!   evaluated (`OUT_OF_ORDER`, `BAD_INPUT` from the sample's own values, `LOW_SPEED`);
 //!   a raw estimate refused as implausible is kept. Entries beyond `table_count` are NaN.
 //! * `table_in_use`, `parameter_set`: of this sample when eq. (3) was evaluated, else
 //!   those of the last evaluated sample (0 before any).
-//! * `uncertainty_c`: one sigma, `sensitivity` of eq. (3) at the operating point and
-//!   raw estimate, times the model's sigmas (the table's `sigma_v`, weighted in blend
-//!   mode, and the parameter set's `parameter_sigma_pct`), in quadrature, then filtered
-//!   like the estimate: the errors it describes are systematic, so they do not average
-//!   out.
 //! * `sequence` and `publish_timestamp_ns` are left 0 for the daemon to set.
 
 use crate::extension::{ExtensionDvq, ExtensionError, ResolvedExtension, dead_time_dvq_v};
+use crate::fusion::{FusionFilter, ProcessNoise, ThermalInputs};
 use crate::model::{CalibratedModel, ModelError, ParameterSigma};
 use crate::params::PARAMETER_SET_COUNT;
 use crate::selection::{blend, select_nearest};
@@ -87,18 +109,57 @@ pub struct EstimatorConfig {
     /// Below this |ωe| no estimate (default 200 rad/s electrical ≈ 480 min⁻¹; there a
     /// 1 V ΔVq error is already ≈ 70 °C).
     pub min_speed_rad_s: f64,
-    /// Current-vector slew above which the sample is a transient (default 500 A/s:
-    /// Lq·di/dt then stays below 0.15 V, a few °C before filtering).
+    /// Measured current-vector slew above which the sample is a transient (default
+    /// 10 000 A/s). Below it the dynamic term Lq·diq/dt from two samples stands for
+    /// the derivative the voltage saw; above it, at a current step's first
+    /// milliseconds, the difference between a sampled and the true derivative is
+    /// tens of kelvin.
     pub max_current_slew_a_per_s: f64,
-    /// Speed slew above which the sample is a transient (default 300 rad/s², electrical;
-    /// ≈ 720 min⁻¹/s mechanical).
+    /// Speed slew above which the sample is a transient (default 3000 rad/s²,
+    /// electrical; ≈ 7200 min⁻¹/s mechanical with 4 pole pairs: eq. (3) has no dω/dt
+    /// term, so only a speed measurement that jumps is refused).
     pub max_speed_slew_rad_s2: f64,
     /// Smoothing of the slew detector, so that measurement noise is not a slew
-    /// (default 10 ms: 1 A noise reads as about 100 A/s).
+    /// (default 2 ms: 0.2 A of current noise reads as about 100 A/s).
     pub slew_filter_time_constant_s: f64,
     /// Time after the last excessive slew during which samples stay transient
-    /// (default 0.2 s: current controller and ΔVq settle well within it).
+    /// (default 20 ms: about 20 time constants of a 1 ms current loop).
     pub transient_holdoff_s: f64,
+    /// Include Lq·diq/dt from the measured currents in eq. (3) (default true).
+    pub dynamic_q_axis: bool,
+    /// Delay of the voltage reference behind the current samples, in sample periods
+    /// (default 0, the simulator; about 1.5 for a digital controller that applies its
+    /// reference one period after sampling, plus half a PWM period). At most 2.5.
+    pub voltage_ref_delay_samples: f64,
+    /// The current references are the operating point only while the smoothed
+    /// measured currents are within this of them (default 5 A); otherwise the
+    /// measured currents are.
+    pub current_tracking_tolerance_a: f64,
+    /// Speed this far beyond the speed axis is still in range (default 10 rad/s ≈
+    /// 24 min⁻¹ with 4 pole pairs: speed noise at an edge node).
+    pub speed_axis_tolerance_rad_s: f64,
+    /// Pre-filter of the plausibility check (default 10 ms: several periods of the
+    /// 6·fe ripple at the minimum speed).
+    pub plausibility_filter_time_constant_s: f64,
+    /// Fuse the voltage model with the thermal model in a Kalman filter (default
+    /// true); false: the low-pass alone, valid only while the voltage model is.
+    pub fusion: bool,
+    /// Measurement interval of the fusion filter (default 20 ms).
+    pub fusion_interval_s: f64,
+    /// Largest one-sigma uncertainty with which a fused estimate is still `VALID`
+    /// (default 5 °C).
+    pub max_valid_uncertainty_c: f64,
+    /// Random-walk noise of the magnet temperature when the table file has no
+    /// thermal model, K²/s (default 0.05: the error bar grows by 1.7 °C in 60 s).
+    pub prediction_noise_k2_per_s: f64,
+    /// Random-walk noise of the magnet heating rate the filter learns, K²/s³
+    /// (default 1e-4).
+    pub heating_rate_noise_k2_per_s3: f64,
+    /// Variance of the winding temperature sensor, K² (default 1).
+    pub winding_sensor_var_k2: f64,
+    /// After a gap longer than this the fusion filter restarts instead of predicting
+    /// (default 600 s).
+    pub max_prediction_gap_s: f64,
     /// Output low-pass time constant τ (default 0.3 s: it still attenuates the 6·fe
     /// dead-time ripple about 350-fold at the minimum speed, while its lag behind a magnet
     /// heating at 1.5 K/s stays under 0.5 °C).
@@ -135,10 +196,22 @@ impl Default for EstimatorConfig {
     fn default() -> Self {
         Self {
             min_speed_rad_s: 200.0,
-            max_current_slew_a_per_s: 500.0,
-            max_speed_slew_rad_s2: 300.0,
-            slew_filter_time_constant_s: 0.01,
-            transient_holdoff_s: 0.2,
+            max_current_slew_a_per_s: 10_000.0,
+            max_speed_slew_rad_s2: 3000.0,
+            slew_filter_time_constant_s: 0.002,
+            transient_holdoff_s: 0.02,
+            dynamic_q_axis: true,
+            voltage_ref_delay_samples: 0.0,
+            current_tracking_tolerance_a: 5.0,
+            speed_axis_tolerance_rad_s: 10.0,
+            plausibility_filter_time_constant_s: 0.01,
+            fusion: true,
+            fusion_interval_s: 0.02,
+            max_valid_uncertainty_c: 5.0,
+            prediction_noise_k2_per_s: 0.05,
+            heating_rate_noise_k2_per_s3: 1e-4,
+            winding_sensor_var_k2: 1.0,
+            max_prediction_gap_s: 600.0,
             filter_time_constant_s: 0.3,
             settle_time_s: 1.0,
             max_sample_gap_s: 0.5,
@@ -172,6 +245,9 @@ pub enum ConfigError {
 
 /// Longest hold-off or gap accepted (one hour), so nanosecond arithmetic stays exact.
 const MAX_DURATION_S: f64 = 3600.0;
+/// Longest voltage reference delay: the history holds four samples.
+const MAX_DELAY_SAMPLES: f64 = 2.5;
+const VQ_HISTORY: usize = 4;
 
 impl EstimatorConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
@@ -188,6 +264,10 @@ impl EstimatorConfig {
             ("max_speed_slew_rad_s2", self.max_speed_slew_rad_s2),
             ("max_sample_gap_s", self.max_sample_gap_s),
             ("blend_width_c", self.blend_width_c),
+            ("fusion_interval_s", self.fusion_interval_s),
+            ("max_valid_uncertainty_c", self.max_valid_uncertainty_c),
+            ("winding_sensor_var_k2", self.winding_sensor_var_k2),
+            ("max_prediction_gap_s", self.max_prediction_gap_s),
         ];
         for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {
@@ -202,15 +282,48 @@ impl EstimatorConfig {
             ("transient_holdoff_s", self.transient_holdoff_s),
             ("filter_time_constant_s", self.filter_time_constant_s),
             ("settle_time_s", self.settle_time_s),
+            ("voltage_ref_delay_samples", self.voltage_ref_delay_samples),
+            (
+                "current_tracking_tolerance_a",
+                self.current_tracking_tolerance_a,
+            ),
+            (
+                "speed_axis_tolerance_rad_s",
+                self.speed_axis_tolerance_rad_s,
+            ),
+            (
+                "plausibility_filter_time_constant_s",
+                self.plausibility_filter_time_constant_s,
+            ),
+            ("prediction_noise_k2_per_s", self.prediction_noise_k2_per_s),
+            (
+                "heating_rate_noise_k2_per_s3",
+                self.heating_rate_noise_k2_per_s3,
+            ),
         ];
         for (field, value) in non_negative {
             if !(value.is_finite() && value >= 0.0) {
                 return setting(field, value, "must be a finite number, zero or more");
             }
         }
+        if self.voltage_ref_delay_samples > MAX_DELAY_SAMPLES {
+            return setting(
+                "voltage_ref_delay_samples",
+                self.voltage_ref_delay_samples,
+                "must not exceed 2.5 sample periods",
+            );
+        }
+        if self.fusion_interval_s > 1.0 {
+            return setting(
+                "fusion_interval_s",
+                self.fusion_interval_s,
+                "must not exceed 1 s",
+            );
+        }
         for (field, value) in [
             ("transient_holdoff_s", self.transient_holdoff_s),
             ("max_sample_gap_s", self.max_sample_gap_s),
+            ("max_prediction_gap_s", self.max_prediction_gap_s),
         ] {
             if value > MAX_DURATION_S {
                 return setting(field, value, "must not exceed 3600 s");
@@ -250,7 +363,8 @@ impl EstimatorConfig {
     }
 }
 
-/// Mutable state between samples; `Default` is the state after [`Estimator::reset`].
+/// Mutable state between samples; `Default` is the state after [`Estimator::reset`]
+/// (the fusion filter is reset separately: it lives in [`Estimator`]).
 #[derive(Debug, Clone, Copy)]
 struct State {
     /// `last_timestamp_ns` holds a sample's timestamp.
@@ -262,19 +376,33 @@ struct State {
     iq_smooth_a: f64,
     omega_smooth_rad_s: f64,
     transient_until_ns: u64,
+    /// The previous sample's measured currents (for the derivative) are held.
+    previous_ready: bool,
+    previous_id_a: f64,
+    previous_iq_a: f64,
+    /// vq* of the last samples, newest at `vq_head`.
+    vq_history_v: [f64; VQ_HISTORY],
+    vq_head: usize,
+    vq_count: usize,
+    /// Pre-filter of the plausibility check.
+    plausibility_count: u32,
+    plausibility_c: f64,
     filter_ready: bool,
+    filter_count: u32,
     filtered_c: f64,
     uncertainty_c: f64,
     usable_time_s: f64,
     table_in_use: u8,
     parameter_set: u8,
-    /// The sample interval the two rates below were computed for (samples usually
-    /// come at a fixed rate, so this saves two divisions per step).
+    /// The sample interval the rates below were computed for (samples usually come
+    /// at a fixed rate, so this saves divisions per step).
     rates_dt_s: f64,
     /// `1/(τ_slew + dt)`.
     slew_inv_per_s: f64,
-    /// `dt/(τ + dt)`, the output filter's gain.
+    /// `dt/(τ + dt)`, the low-pass's gain.
     filter_alpha: f64,
+    /// `dt/(τ_plausibility + dt)`.
+    plausibility_alpha: f64,
     /// Table 0's cells of the last sample, where the next search starts.
     cell_hints: [usize; 3],
 }
@@ -289,7 +417,16 @@ impl Default for State {
             iq_smooth_a: 0.0,
             omega_smooth_rad_s: 0.0,
             transient_until_ns: 0,
+            previous_ready: false,
+            previous_id_a: 0.0,
+            previous_iq_a: 0.0,
+            vq_history_v: [0.0; VQ_HISTORY],
+            vq_head: 0,
+            vq_count: 0,
+            plausibility_count: 0,
+            plausibility_c: f64::NAN,
             filter_ready: false,
+            filter_count: 0,
             filtered_c: f64::NAN,
             uncertainty_c: f64::NAN,
             usable_time_s: 0.0,
@@ -298,10 +435,74 @@ impl Default for State {
             rates_dt_s: f64::NAN,
             slew_inv_per_s: 0.0,
             filter_alpha: 1.0,
+            plausibility_alpha: 1.0,
             cell_hints: [0; 3],
         }
     }
 }
+
+/// One fusion block: sums over `fusion_interval_s` of samples.
+#[derive(Debug, Clone, Copy, Default)]
+struct Block {
+    started: bool,
+    start_ns: u64,
+    samples: u32,
+    usable: u32,
+    raw_sum_c: f64,
+    raw_sq_sum_c2: f64,
+    sigma_sum_c: f64,
+    omega_abs_sum_rad_s: f64,
+    current_sq_sum_a2: f64,
+    winding_sum_c: f64,
+    winding_count: u32,
+    coolant_sum_c: f64,
+    coolant_count: u32,
+}
+
+/// The fusion side of the estimator: the filter, the block being collected and what
+/// is known about the measurements' noise.
+#[derive(Debug, Clone, Copy)]
+struct Fusion {
+    filter: FusionFilter,
+    block: Block,
+    /// Time of the filter's state.
+    filter_time_ns: u64,
+    /// Time of the last measurement that entered the filter.
+    last_measurement_ns: u64,
+    /// Mean of the previous measured block (NaN: none adjacent).
+    previous_block_mean_c: f64,
+    /// Variance of one block mean, from the scatter of successive ones, K².
+    block_var_k2: f64,
+    /// The voltage model's systematic one-sigma error, low-passed.
+    systematic_sigma_c: f64,
+    /// Last coolant temperature seen (NaN: none yet).
+    coolant_c: f64,
+    output_c: f64,
+    output_sigma_c: f64,
+}
+
+impl Fusion {
+    fn new(filter: FusionFilter) -> Self {
+        Self {
+            filter,
+            block: Block::default(),
+            filter_time_ns: 0,
+            last_measurement_ns: 0,
+            previous_block_mean_c: f64::NAN,
+            block_var_k2: f64::NAN,
+            systematic_sigma_c: f64::NAN,
+            coolant_c: f64::NAN,
+            output_c: f64::NAN,
+            output_sigma_c: f64::NAN,
+        }
+    }
+}
+
+/// Floor of a block mean's variance, K²: quantisation and what successive means
+/// cannot see.
+const MIN_BLOCK_VAR_K2: f64 = 0.01;
+/// A block is a measurement only when at least this share of its samples was usable.
+const MIN_USABLE_SHARE: f64 = 0.5;
 
 /// Magnet temperature estimator for one drive.
 #[derive(Debug, Clone)]
@@ -327,7 +528,10 @@ pub struct Estimator {
     max_gap_ns: u64,
     /// The model's extension with its channels mapped onto sample fields.
     extension: ResolvedExtension,
+    fusion_interval_ns: u64,
+    max_prediction_gap_ns: u64,
     state: State,
+    fusion: Fusion,
 }
 
 impl Estimator {
@@ -370,6 +574,19 @@ impl Estimator {
         for (index, slot) in sigma_pct.iter_mut().enumerate() {
             *slot = model.sigma_for_set(index);
         }
+        let noise = match &model.thermal {
+            Some(t) => ProcessNoise {
+                magnet_k2_per_s: t.magnet_process_noise_k2_per_s,
+                winding_k2_per_s: t.winding_process_noise_k2_per_s,
+                rate_k2_per_s3: config.heating_rate_noise_k2_per_s3,
+            },
+            None => ProcessNoise {
+                magnet_k2_per_s: config.prediction_noise_k2_per_s,
+                winding_k2_per_s: config.prediction_noise_k2_per_s,
+                rate_k2_per_s3: config.heating_rate_noise_k2_per_s3,
+            },
+        };
+        let filter = FusionFilter::new(model.thermal.as_ref().map(|t| t.dynamics), noise);
         Ok(Self {
             table_count,
             calibration_temps_c,
@@ -382,10 +599,13 @@ impl Estimator {
             speed_limit_rad_s: config.max_abs_speed_rad_s.min(f64::MAX),
             holdoff_ns: (config.transient_holdoff_s * 1e9) as u64,
             max_gap_ns: (config.max_sample_gap_s * 1e9) as u64,
+            fusion_interval_ns: (config.fusion_interval_s * 1e9) as u64,
+            max_prediction_gap_ns: (config.max_prediction_gap_s * 1e9) as u64,
             extension,
             model,
             config,
             state: State::default(),
+            fusion: Fusion::new(filter),
         })
     }
 
@@ -400,6 +620,18 @@ impl Estimator {
     /// Forgets every sample: the next one is treated like the first.
     pub fn reset(&mut self) {
         self.state = State::default();
+        let mut filter = self.fusion.filter;
+        filter.reset();
+        self.fusion = Fusion::new(filter);
+    }
+
+    /// The fusion filter's winding temperature estimate, °C (NaN before it started).
+    pub fn winding_estimate_c(&self) -> f64 {
+        if self.fusion.filter.is_ready() {
+            self.fusion.filter.winding_c()
+        } else {
+            f64::NAN
+        }
     }
 
     /// Processes one sample (see the module docs for exactly what is output).
@@ -414,33 +646,46 @@ impl Estimator {
             selection_mode: self.config.selection as u8,
             ..TemperatureEstimate::default()
         };
-        let flag_bits = self.evaluate(sample, &mut out);
-        self.finish(&mut out, flag_bits);
+        let evaluated = self.evaluate(sample, &mut out);
+        if self.config.fusion && evaluated.flags & flags::OUT_OF_ORDER == 0 {
+            self.fuse(sample, &evaluated);
+        }
+        self.finish(&mut out, &evaluated, sample.timestamp_ns);
         out
     }
 
-    /// Steps 1-7 of the module docs; returns the flags that depend on this sample.
+    /// Steps 1-9 of the module docs: the flags that depend on this sample, and what
+    /// the fusion filter needs of it.
     #[inline]
-    fn evaluate(&mut self, sample: &InverterSample, out: &mut TemperatureEstimate) -> u32 {
+    fn evaluate(&mut self, sample: &InverterSample, out: &mut TemperatureEstimate) -> Evaluated {
         let ts = sample.timestamp_ns;
         let st = &mut self.state;
+        let mut result = Evaluated::default();
 
         // 1. Order and timing.
         let mut dt_s = 0.0;
         if st.time_ready {
             if ts == st.last_timestamp_ns {
-                return flags::OUT_OF_ORDER;
+                result.flags = flags::OUT_OF_ORDER;
+                return result;
             }
             if ts < st.last_timestamp_ns {
                 st.last_timestamp_ns = ts;
                 st.slew_ready = false;
+                st.previous_ready = false;
+                st.vq_count = 0;
                 st.transient_until_ns = ts.saturating_add(self.holdoff_ns);
-                return flags::OUT_OF_ORDER;
+                result.flags = flags::OUT_OF_ORDER;
+                return result;
             }
             let gap_ns = ts - st.last_timestamp_ns;
             if gap_ns > self.max_gap_ns {
                 st.slew_ready = false;
+                st.previous_ready = false;
+                st.vq_count = 0;
                 st.filter_ready = false;
+                st.filter_count = 0;
+                st.plausibility_count = 0;
                 st.usable_time_s = 0.0;
             } else {
                 dt_s = gap_ns as f64 * 1e-9;
@@ -452,47 +697,64 @@ impl Estimator {
         // 2. Input. `abs() <= limit` is false for NaN, and the limits are finite, so
         // infinities fail too.
         let cfg = &self.config;
-        let (id_a, iq_a) = if sample.has(channel::CURRENT_REF) {
-            (sample.id_ref_a, sample.iq_ref_a)
-        } else {
-            (sample.id_a, sample.iq_a)
-        };
         let omega = sample.omega_e_rad_s;
         let current_limit = self.current_limit_a;
         let voltage_limit = self.voltage_limit_v;
-        let input_ok = id_a.abs() <= current_limit
-            && iq_a.abs() <= current_limit
-            && sample.id_a.abs() <= current_limit
+        let has_ref = sample.has(channel::CURRENT_REF);
+        let input_ok = sample.id_a.abs() <= current_limit
             && sample.iq_a.abs() <= current_limit
+            && (!has_ref
+                || (sample.id_ref_a.abs() <= current_limit
+                    && sample.iq_ref_a.abs() <= current_limit))
             && sample.vd_ref_v.abs() <= voltage_limit
             && sample.vq_ref_v.abs() <= voltage_limit
             && omega.abs() <= self.speed_limit_rad_s;
         if !input_ok {
-            return flags::BAD_INPUT;
+            st.previous_ready = false;
+            st.vq_count = 0;
+            result.flags = flags::BAD_INPUT;
+            return result;
         }
-        let has_extension = !self.extension.is_empty();
-        let extension = if has_extension {
-            match self.extension.evaluate(sample, omega, id_a, iq_a) {
-                Some(e) => e,
-                None => return flags::BAD_INPUT,
-            }
-        } else {
-            ExtensionDvq::default()
-        };
+        result.thermal_ok = true;
+        result.omega_abs_rad_s = omega.abs();
+        result.current_sq_a2 = sample.id_a * sample.id_a + sample.iq_a * sample.iq_a;
 
         if dt_s > 0.0 && dt_s != st.rates_dt_s {
             st.rates_dt_s = dt_s;
             st.slew_inv_per_s = 1.0 / (cfg.slew_filter_time_constant_s + dt_s);
             // dt > 0, so τ + dt > 0.
             st.filter_alpha = dt_s / (cfg.filter_time_constant_s + dt_s);
+            st.plausibility_alpha = dt_s / (cfg.plausibility_filter_time_constant_s + dt_s);
         }
 
-        // 3. Transient detection.
+        // 3. Dynamics: the measured current's derivative over the last interval, and
+        // vq* at that interval's midpoint less the controller's delay.
+        st.vq_head = (st.vq_head + 1) % VQ_HISTORY;
+        st.vq_history_v[st.vq_head] = sample.vq_ref_v;
+        st.vq_count = (st.vq_count + 1).min(VQ_HISTORY);
+        let (id_meas_a, iq_meas_a, diq_dt_a_s, vq_v) =
+            if cfg.dynamic_q_axis && st.previous_ready && dt_s > 0.0 {
+                let back = 0.5 + cfg.voltage_ref_delay_samples;
+                (
+                    0.5 * (sample.id_a + st.previous_id_a),
+                    0.5 * (sample.iq_a + st.previous_iq_a),
+                    (sample.iq_a - st.previous_iq_a) / dt_s,
+                    delayed(&st.vq_history_v, st.vq_head, st.vq_count, back),
+                )
+            } else {
+                (sample.id_a, sample.iq_a, 0.0, sample.vq_ref_v)
+            };
+        let dynamic_ready = !cfg.dynamic_q_axis || (st.previous_ready && dt_s > 0.0);
+        st.previous_ready = true;
+        st.previous_id_a = sample.id_a;
+        st.previous_iq_a = sample.iq_a;
+
+        // Transient detection on the measured currents.
         let mut flag_bits = 0;
         if st.slew_ready && dt_s > 0.0 {
             let inv = st.slew_inv_per_s;
-            let did = id_a - st.id_smooth_a;
-            let diq = iq_a - st.iq_smooth_a;
+            let did = sample.id_a - st.id_smooth_a;
+            let diq = sample.iq_a - st.iq_smooth_a;
             let dw = omega - st.omega_smooth_rad_s;
             // Compared squared: no square root per sample.
             let current_slew_sq = (did * did + diq * diq) * (inv * inv);
@@ -509,28 +771,52 @@ impl Estimator {
                 flag_bits |= flags::TRANSIENT;
             }
         } else {
-            st.id_smooth_a = id_a;
-            st.iq_smooth_a = iq_a;
+            st.id_smooth_a = sample.id_a;
+            st.iq_smooth_a = sample.iq_a;
             st.omega_smooth_rad_s = omega;
             st.slew_ready = true;
         }
-        if ts < st.transient_until_ns {
+        if ts < st.transient_until_ns || !dynamic_ready {
             flag_bits |= flags::TRANSIENT;
         }
 
-        // 4. Low speed.
+        // 4. Operating point.
+        let tolerance = cfg.current_tracking_tolerance_a;
+        let tracking = has_ref
+            && (sample.id_ref_a - st.id_smooth_a).abs() <= tolerance
+            && (sample.iq_ref_a - st.iq_smooth_a).abs() <= tolerance;
+        let (id_a, iq_a) = if tracking {
+            (sample.id_ref_a, sample.iq_ref_a)
+        } else {
+            (id_meas_a, iq_meas_a)
+        };
+        let has_extension = !self.extension.is_empty();
+        let extension = if has_extension {
+            match self.extension.evaluate(sample, omega, id_a, iq_a) {
+                Some(e) => e,
+                None => {
+                    result.flags = flag_bits | flags::BAD_INPUT;
+                    return result;
+                }
+            }
+        } else {
+            ExtensionDvq::default()
+        };
+
+        // 5. Low speed.
         if omega.abs() < cfg.min_speed_rad_s {
-            return flag_bits | flags::LOW_SPEED;
+            result.flags = flag_bits | flags::LOW_SPEED;
+            return result;
         }
 
-        // 5. Eq. (3) with every table.
+        // 6. Eq. (3) with every table.
         let (set_index, p) = self.model.parameters.select(id_a, iq_a);
         let set = set_index as usize % PARAMETER_SET_COUNT;
         let inv_flux_beta = self.inv_flux_beta[set];
         let inv_omega = 1.0 / omega;
         let inv_denominator = inv_flux_beta * inv_omega;
         let numerator_without_dvq =
-            sample.vq_ref_v - p.ra_ohm * iq_a - (p.ld_h * id_a + p.flux_wb) * omega;
+            vq_v - p.ra_ohm * iq_a - p.lq_h * diq_dt_a_s - (p.ld_h * id_a + p.flux_wb) * omega;
         let mut far_out = false;
         let mut first_cells = Stencil::default();
         let mut own_cells;
@@ -546,7 +832,11 @@ impl Estimator {
             };
             let look = table.interpolate(cells, id_a, iq_a);
             if look.out_of_range {
-                flag_bits |= flags::OUT_OF_RANGE;
+                if look.speed_excess_rad_s > cfg.speed_axis_tolerance_rad_s
+                    || look.current_excess_a > CURRENT_AXIS_TOLERANCE_A
+                {
+                    flag_bits |= flags::OUT_OF_RANGE;
+                }
                 far_out |= look.speed_excess_rad_s > cfg.speed_range_margin_rad_s
                     || look.current_excess_a > cfg.current_range_margin_a;
             }
@@ -570,7 +860,7 @@ impl Estimator {
             out.t_magnet_per_table_c[k] = t_k;
         }
 
-        // 6. Selection.
+        // 7. Selection.
         let n = self.table_count.min(MAX_TABLES);
         let estimates = &out.t_magnet_per_table_c[..n];
         let temps = &self.calibration_temps_c[..n];
@@ -596,26 +886,36 @@ impl Estimator {
         let uncertainty_c =
             sensitivity_with_inverses(p, inv_flux_beta, inv_omega, id_a, iq_a, raw_c)
                 .combine(sigma_dvq_v, &self.sigma_pct[set]);
-
-        // Eq. (3) describes the steady state: it leaves out L·di/dt, and vq* swings while
-        // the current controller acts. A transient's raw estimate is therefore expected to
-        // be far off, hundreds of °C at a current step, and says nothing about the sample
-        // itself; it is TRANSIENT (and not used) only. Should the sample really be bad,
-        // the raw estimate stays implausible after the hold-off and is refused then.
-        // NaN has no such excuse.
-        let plausible = raw_c >= cfg.min_plausible_temp_c && raw_c <= cfg.max_plausible_temp_c;
-        if raw_c.is_nan() || (!plausible && flag_bits & flags::TRANSIENT == 0) {
-            flag_bits |= flags::BAD_INPUT;
+        if raw_c.is_nan() {
+            result.flags = flag_bits | flags::BAD_INPUT;
+            return result;
         }
 
-        // 7. Filter.
+        // 8. Plausibility on the pre-filtered value. In a transient the raw value says
+        // nothing about the sample (L·di/dt beyond what two samples resolve), so it
+        // neither enters nor is judged.
+        if flag_bits & flags::TRANSIENT == 0 && !far_out {
+            st.plausibility_count = st.plausibility_count.saturating_add(1);
+            let gain = growing_gain(st.plausibility_alpha, st.plausibility_count);
+            st.plausibility_c = if st.plausibility_count == 1 {
+                raw_c
+            } else {
+                st.plausibility_c + gain * (raw_c - st.plausibility_c)
+            };
+            let pre = st.plausibility_c;
+            if !(pre >= cfg.min_plausible_temp_c && pre <= cfg.max_plausible_temp_c) {
+                flag_bits |= flags::BAD_INPUT;
+            }
+        }
+
+        // 9. Voltage-model low-pass, a growing-window mean at first.
         let usable = flag_bits & (flags::TRANSIENT | flags::BAD_INPUT) == 0 && !far_out;
         if usable {
+            st.filter_count = st.filter_count.saturating_add(1);
             if st.filter_ready {
-                // Once the filter runs, dt_s > 0 and the rates are those of this dt.
-                let alpha = st.filter_alpha;
-                st.filtered_c += alpha * (raw_c - st.filtered_c);
-                st.uncertainty_c += alpha * (uncertainty_c - st.uncertainty_c);
+                let gain = growing_gain(st.filter_alpha, st.filter_count);
+                st.filtered_c += gain * (raw_c - st.filtered_c);
+                st.uncertainty_c += gain * (uncertainty_c - st.uncertainty_c);
                 st.usable_time_s += dt_s;
             } else {
                 st.filtered_c = raw_c;
@@ -623,30 +923,236 @@ impl Estimator {
                 st.usable_time_s = 0.0;
                 st.filter_ready = true;
             }
-            flag_bits |= USABLE;
+            result.usable = true;
+            result.raw_c = raw_c;
+            result.sigma_c = uncertainty_c;
         }
-        flag_bits
+        result.flags = flag_bits;
+        result
     }
 
-    /// Fills the held filter output and the state-dependent flags.
+    /// Step 10: collects the sample into the fusion block and, when the block is
+    /// complete, runs the filter on it.
     #[inline]
-    fn finish(&self, out: &mut TemperatureEstimate, flag_bits: u32) {
+    fn fuse(&mut self, sample: &InverterSample, e: &Evaluated) {
+        let ts = sample.timestamp_ns;
+        let period_ns = self.sample_period_hint_ns();
+        let fu = &mut self.fusion;
+        if fu.block.started && ts < fu.block.start_ns {
+            // Time went backwards: this block's times mean nothing.
+            fu.block = Block::default();
+        }
+        if !fu.block.started {
+            fu.block = Block {
+                started: true,
+                start_ns: ts,
+                ..Block::default()
+            };
+        }
+        let b = &mut fu.block;
+        b.samples += 1;
+        if e.usable {
+            b.usable += 1;
+            b.raw_sum_c += e.raw_c;
+            b.raw_sq_sum_c2 += e.raw_c * e.raw_c;
+            b.sigma_sum_c += e.sigma_c;
+        }
+        if e.thermal_ok {
+            b.omega_abs_sum_rad_s += e.omega_abs_rad_s;
+            b.current_sq_sum_a2 += e.current_sq_a2;
+        }
+        if sample.has(channel::WINDING) && sample.t_winding_c.is_finite() {
+            b.winding_sum_c += sample.t_winding_c;
+            b.winding_count += 1;
+        }
+        if sample.has(channel::COOLANT) && sample.t_coolant_c.is_finite() {
+            b.coolant_sum_c += sample.t_coolant_c;
+            b.coolant_count += 1;
+        }
+        if ts.saturating_sub(b.start_ns) + period_ns < self.fusion_interval_ns {
+            return;
+        }
+        let block = *b;
+        fu.block = Block::default();
+        self.run_filter(ts, &block);
+    }
+
+    /// The sample period the block length is rounded with (one period, so a 20 ms block
+    /// at 2 kHz holds 40 samples, not 41).
+    #[inline]
+    fn sample_period_hint_ns(&self) -> u64 {
+        let dt = self.state.rates_dt_s;
+        if dt.is_finite() { (dt * 1e9) as u64 } else { 0 }
+    }
+
+    fn run_filter(&mut self, ts: u64, block: &Block) {
+        let cfg = &self.config;
+        let fu = &mut self.fusion;
+        if block.coolant_count > 0 {
+            fu.coolant_c = block.coolant_sum_c / block.coolant_count as f64;
+        }
+        let samples = block.samples.max(1) as f64;
+        let inputs = ThermalInputs {
+            omega_abs_rad_s: block.omega_abs_sum_rad_s / samples,
+            current_sq_a2: block.current_sq_sum_a2 / samples,
+            coolant_c: fu.coolant_c,
+        };
+        let winding =
+            (block.winding_count > 0).then(|| block.winding_sum_c / block.winding_count as f64);
+        let measured =
+            block.usable >= 2 && block.usable as f64 >= MIN_USABLE_SHARE * block.samples as f64;
+        let mean_c = if measured {
+            block.raw_sum_c / block.usable as f64
+        } else {
+            f64::NAN
+        };
+        if fu.filter.is_ready() && ts.saturating_sub(fu.filter_time_ns) > self.max_prediction_gap_ns
+        {
+            fu.filter.reset();
+            fu.previous_block_mean_c = f64::NAN;
+        }
+        if measured {
+            let n = block.usable as f64;
+            let sample_var = (block.raw_sq_sum_c2 / n - mean_c * mean_c).max(0.0) / n;
+            let block_sigma = block.sigma_sum_c / n;
+            fu.systematic_sigma_c = if fu.systematic_sigma_c.is_finite() {
+                let gain = (cfg.fusion_interval_s
+                    / cfg.filter_time_constant_s.max(cfg.fusion_interval_s))
+                .min(1.0);
+                fu.systematic_sigma_c + gain * (block_sigma - fu.systematic_sigma_c)
+            } else {
+                block_sigma
+            };
+            // Successive block means scatter by the noise and the ripple left in them;
+            // their half squared difference estimates a block mean's variance.
+            if fu.previous_block_mean_c.is_finite() {
+                let d = mean_c - fu.previous_block_mean_c;
+                let v = 0.5 * d * d;
+                fu.block_var_k2 = if fu.block_var_k2.is_finite() {
+                    fu.block_var_k2 + BLOCK_VAR_GAIN * (v - fu.block_var_k2)
+                } else {
+                    v
+                };
+            }
+            let r = sample_var
+                .max(if fu.block_var_k2.is_finite() {
+                    fu.block_var_k2
+                } else {
+                    sample_var
+                })
+                .max(MIN_BLOCK_VAR_K2);
+            if fu.filter.is_ready() {
+                let dt_s = ts.saturating_sub(fu.filter_time_ns) as f64 * 1e-9;
+                fu.filter.predict(dt_s, &inputs);
+                if let Some(w) = winding {
+                    fu.filter.update_winding(w, cfg.winding_sensor_var_k2);
+                }
+                let interval_s = ts.saturating_sub(fu.last_measurement_ns) as f64 * 1e-9;
+                fu.filter.update_magnet(mean_c, r, interval_s);
+            } else {
+                fu.filter.start(mean_c, r, winding);
+            }
+            fu.filter_time_ns = ts;
+            fu.last_measurement_ns = ts;
+            fu.previous_block_mean_c = mean_c;
+        } else {
+            fu.previous_block_mean_c = f64::NAN;
+            if fu.filter.is_ready() {
+                let dt_s = ts.saturating_sub(fu.filter_time_ns) as f64 * 1e-9;
+                fu.filter.predict(dt_s, &inputs);
+                if let Some(w) = winding {
+                    fu.filter.update_winding(w, cfg.winding_sensor_var_k2);
+                }
+                fu.filter_time_ns = ts;
+            }
+        }
+        if fu.filter.is_ready() {
+            let sys = if fu.systematic_sigma_c.is_finite() {
+                fu.systematic_sigma_c
+            } else {
+                0.0
+            };
+            fu.output_c = fu.filter.magnet_c();
+            fu.output_sigma_c = (fu.filter.magnet_var_k2().max(0.0) + sys * sys).sqrt();
+        }
+    }
+
+    /// Fills the output and the state-dependent flags.
+    #[inline]
+    fn finish(&self, out: &mut TemperatureEstimate, e: &Evaluated, ts: u64) {
         let st = &self.state;
-        let settling = !st.filter_ready || st.usable_time_s < self.config.settle_time_s;
-        let mut bits = flag_bits & !USABLE;
-        if settling {
-            bits |= flags::SETTLING;
-        } else if flag_bits & USABLE != 0 {
-            bits |= flags::VALID;
+        let mut bits = e.flags;
+        if self.config.fusion {
+            let fu = &self.fusion;
+            if !fu.filter.is_ready() {
+                bits |= flags::SETTLING;
+            } else {
+                if ts.saturating_sub(fu.last_measurement_ns) > 2 * self.fusion_interval_ns {
+                    bits |= flags::PREDICTED;
+                }
+                if fu.output_sigma_c <= self.config.max_valid_uncertainty_c
+                    && bits & (flags::BAD_INPUT | flags::OUT_OF_ORDER) == 0
+                {
+                    bits |= flags::VALID;
+                }
+            }
+            out.t_magnet_filtered_c = fu.output_c;
+            out.uncertainty_c = fu.output_sigma_c;
+        } else {
+            let settling = !st.filter_ready || st.usable_time_s < self.config.settle_time_s;
+            if settling {
+                bits |= flags::SETTLING;
+            } else if e.usable {
+                bits |= flags::VALID;
+            }
+            out.t_magnet_filtered_c = st.filtered_c;
+            out.uncertainty_c = st.uncertainty_c;
         }
         out.flags = bits;
-        out.t_magnet_filtered_c = st.filtered_c;
-        out.uncertainty_c = st.uncertainty_c;
         out.table_in_use = st.table_in_use;
         out.parameter_set = st.parameter_set;
     }
 }
 
-/// Internal marker from `evaluate` to `finish`: the sample entered the filter. Bit 31
-/// is not a published flag.
-const USABLE: u32 = 1 << 31;
+/// What `evaluate` found about one sample, for the filters.
+#[derive(Debug, Clone, Copy, Default)]
+struct Evaluated {
+    flags: u32,
+    /// The raw value entered the voltage-model filter.
+    usable: bool,
+    raw_c: f64,
+    sigma_c: f64,
+    /// The operating point is known (inputs plausible), for the thermal model.
+    thermal_ok: bool,
+    omega_abs_rad_s: f64,
+    current_sq_a2: f64,
+}
+
+/// Current beyond a table's id or iq axis that still counts as in range, A.
+const CURRENT_AXIS_TOLERANCE_A: f64 = 1.0;
+/// Gain of the block-variance average (about 20 blocks).
+const BLOCK_VAR_GAIN: f64 = 0.05;
+
+/// Gain of a low-pass that starts as a growing-window mean: the n-th value gets
+/// weight 1/n until the low-pass's own gain is larger.
+#[inline]
+fn growing_gain(alpha: f64, count: u32) -> f64 {
+    alpha.max(1.0 / count.max(1) as f64)
+}
+
+/// vq* `back` sample periods before the newest, linearly interpolated in the history
+/// (clamped to the oldest value held).
+#[inline]
+fn delayed(history: &[f64; VQ_HISTORY], head: usize, count: usize, back: f64) -> f64 {
+    let max_back = (count.max(1) - 1) as f64;
+    let back = back.min(max_back).max(0.0);
+    let whole = back.floor() as usize;
+    let frac = back - whole as f64;
+    let at = |k: usize| history[(head + VQ_HISTORY - k.min(VQ_HISTORY - 1)) % VQ_HISTORY];
+    let newer = at(whole);
+    if frac == 0.0 {
+        newer
+    } else {
+        newer + frac * (at(whole + 1) - newer)
+    }
+}

@@ -27,6 +27,9 @@
 //!   `pmtemp diagnose` adds) and the calibration channel references
 //!   ([`ChannelReference`]). A version 1 file loads with an empty extension and no
 //!   references, and estimates exactly as before.
+//! * 3: version 2 followed by the optional thermal model ([`ThermalModel`], identified
+//!   by `pmtemp calibrate --thermal-data`). Version 1 and 2 files load without one;
+//!   the estimator's fusion then runs with its random-walk prediction.
 //!
 //! Every check runs before any content is trusted: length, magic, version, exact size,
 //! checksum, decoding (with an allocation limit), then [`CalibratedModel::validate`].
@@ -34,6 +37,7 @@
 use crate::extension::{ChannelReference, ModelExtension};
 use crate::model::{CalibratedModel, CreationInfo, ModelError, ParameterSigma};
 use crate::params::ParameterSets;
+use crate::thermal::ThermalModel;
 use crate::voltage_error::VoltageErrorTable;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -41,9 +45,9 @@ use std::path::{Path, PathBuf};
 /// First 8 bytes of every table file.
 pub const MAGIC: [u8; 8] = *b"PMTEMPT\0";
 /// Version this build writes.
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 /// Versions this build reads.
-pub const SUPPORTED_VERSIONS: &[u32] = &[1, 2];
+pub const SUPPORTED_VERSIONS: &[u32] = &[1, 2, 3];
 /// Conventional file name extension.
 pub const FILE_EXTENSION: &str = "pmtt";
 
@@ -153,14 +157,26 @@ pub struct PayloadV2 {
     pub channel_references: Vec<ChannelReference>,
 }
 
+/// The model content of format version 3: version 2 plus the thermal model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PayloadV3 {
+    pub parameters: ParameterSets,
+    pub parameter_sigma_pct: [[ParameterSigma; 2]; 4],
+    pub tables: Vec<VoltageErrorTable>,
+    pub extension: ModelExtension,
+    pub channel_references: Vec<ChannelReference>,
+    pub thermal: Option<ThermalModel>,
+}
+
 /// Borrowed form of the current payload, so that encoding copies nothing.
 #[derive(Serialize)]
-struct PayloadV2Ref<'a> {
+struct PayloadV3Ref<'a> {
     parameters: &'a ParameterSets,
     parameter_sigma_pct: &'a [[ParameterSigma; 2]; 4],
     tables: &'a [VoltageErrorTable],
     extension: &'a ModelExtension,
     channel_references: &'a [ChannelReference],
+    thermal: &'a Option<ThermalModel>,
 }
 
 /// A payload of any supported format version.
@@ -168,6 +184,7 @@ struct PayloadV2Ref<'a> {
 pub enum Payload {
     V1(PayloadV1),
     V2(PayloadV2),
+    V3(PayloadV3),
 }
 
 impl Payload {
@@ -175,6 +192,7 @@ impl Payload {
         match version {
             1 => decode_exact(bytes, "payload").map(Payload::V1),
             2 => decode_exact(bytes, "payload").map(Payload::V2),
+            3 => decode_exact(bytes, "payload").map(Payload::V3),
             found => Err(TableFileError::UnsupportedVersion {
                 found,
                 supported: SUPPORTED_VERSIONS,
@@ -192,6 +210,7 @@ impl Payload {
                 tables: p.tables,
                 extension: ModelExtension::default(),
                 channel_references: Vec::new(),
+                thermal: None,
             },
             Payload::V2(p) => CalibratedModel {
                 motor_id: header.motor_id,
@@ -201,6 +220,17 @@ impl Payload {
                 tables: p.tables,
                 extension: p.extension,
                 channel_references: p.channel_references,
+                thermal: None,
+            },
+            Payload::V3(p) => CalibratedModel {
+                motor_id: header.motor_id,
+                created: header.created,
+                parameters: p.parameters,
+                parameter_sigma_pct: p.parameter_sigma_pct,
+                tables: p.tables,
+                extension: p.extension,
+                channel_references: p.channel_references,
+                thermal: p.thermal,
             },
         }
     }
@@ -330,12 +360,13 @@ impl CalibratedModel {
             motor_id: self.motor_id.clone(),
             created: self.created.clone(),
         });
-        let payload = encode(&PayloadV2Ref {
+        let payload = encode(&PayloadV3Ref {
             parameters: &self.parameters,
             parameter_sigma_pct: &self.parameter_sigma_pct,
             tables: &self.tables,
             extension: &self.extension,
             channel_references: &self.channel_references,
+            thermal: &self.thermal,
         });
         let mut out = Vec::with_capacity(PREFIX_LEN + header.len() + payload.len() + CRC_LEN);
         out.extend_from_slice(&MAGIC);

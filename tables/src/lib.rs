@@ -15,11 +15,13 @@ pub mod diagnosis;
 pub mod estimator;
 pub mod extension;
 pub mod file;
+pub mod fusion;
 pub mod model;
 pub mod params;
 pub mod recording;
 pub mod selection;
 pub mod sensitivity;
+pub mod thermal;
 pub mod voltage_error;
 
 pub use estimator::{ConfigError, Estimator, EstimatorConfig};

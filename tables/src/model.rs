@@ -5,6 +5,7 @@ use crate::extension::{ChannelReference, ExtensionError, ModelExtension};
 use crate::params::{
     CurrentRegion, MotorParameters, OperatingCondition, ParameterSets, ParameterSetsError,
 };
+use crate::thermal::{ThermalModel, ThermalModelError};
 use crate::voltage_error::{TableError, VoltageErrorTable};
 use pmtemp_shared::MAX_TABLES;
 use serde::{Deserialize, Serialize};
@@ -107,6 +108,8 @@ pub enum ModelError {
     Extension(#[from] ExtensionError),
     #[error("channel reference `{channel}`: {reason}")]
     ChannelReference { channel: String, reason: String },
+    #[error(transparent)]
+    Thermal(#[from] ThermalModelError),
 }
 
 /// Everything the estimator needs about one motor.
@@ -128,6 +131,10 @@ pub struct CalibratedModel {
     /// conditions under which the model is right (format 2; may be empty).
     #[serde(default)]
     pub channel_references: Vec<ChannelReference>,
+    /// Lumped thermal model of magnet and winding, identified from recordings with
+    /// thermocouples (format 3; absent in older files and when not identified).
+    #[serde(default)]
+    pub thermal: Option<ThermalModel>,
 }
 
 impl CalibratedModel {
@@ -156,6 +163,7 @@ impl CalibratedModel {
                 .collect(),
             extension: ModelExtension::default(),
             channel_references: Vec::new(),
+            thermal: None,
         };
         model.validate()?;
         Ok(model)
@@ -228,6 +236,9 @@ impl CalibratedModel {
             }
         }
         self.extension.validate_for(self.tables.len())?;
+        if let Some(thermal) = &self.thermal {
+            thermal.validate()?;
+        }
         for r in &self.channel_references {
             let fail = |reason: String| {
                 Err(ModelError::ChannelReference {

@@ -63,6 +63,7 @@ fn fixture_model() -> CalibratedModel {
         tables: vec![table(30.0, 0.25), table(70.0, -0.5)],
         extension: ModelExtension::default(),
         channel_references: Vec::new(),
+        thermal: None,
     }
 }
 

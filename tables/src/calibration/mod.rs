@@ -513,6 +513,7 @@ pub fn calibrate(
         tables: tables.iter().map(|t| t.table.clone()).collect(),
         extension: Default::default(),
         channel_references,
+        thermal: None,
     };
     model.validate()?;
     Ok(Calibration {

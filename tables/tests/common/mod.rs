@@ -88,6 +88,7 @@ pub fn two_table_model() -> CalibratedModel {
         tables,
         extension: Default::default(),
         channel_references: Vec::new(),
+        thermal: None,
     };
     model.validate().unwrap();
     model
