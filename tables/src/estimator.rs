@@ -744,7 +744,6 @@ impl Estimator {
             } else {
                 (sample.id_a, sample.iq_a, 0.0, sample.vq_ref_v)
             };
-        let dynamic_ready = !cfg.dynamic_q_axis || (st.previous_ready && dt_s > 0.0);
         st.previous_ready = true;
         st.previous_id_a = sample.id_a;
         st.previous_iq_a = sample.iq_a;
@@ -776,7 +775,9 @@ impl Estimator {
             st.omega_smooth_rad_s = omega;
             st.slew_ready = true;
         }
-        if ts < st.transient_until_ns || !dynamic_ready {
+        // The first sample after a start, gap or bad sample has no derivative; like the
+        // slew detector, it is taken as steady (a step then shows on the next one).
+        if ts < st.transient_until_ns {
             flag_bits |= flags::TRANSIENT;
         }
 

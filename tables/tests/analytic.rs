@@ -13,6 +13,8 @@ fn passthrough() -> EstimatorConfig {
     EstimatorConfig {
         filter_time_constant_s: 0.0,
         settle_time_s: 0.0,
+        dynamic_q_axis: false,
+        fusion: false,
         ..EstimatorConfig::default()
     }
 }

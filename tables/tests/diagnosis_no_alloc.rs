@@ -68,6 +68,8 @@ fn steps_with_an_extension_allocate_nothing() {
     let config = EstimatorConfig {
         settle_time_s: 0.02,
         transient_holdoff_s: 0.01,
+        // This model's sigmas are large on purpose; validity is not what is tested.
+        max_valid_uncertainty_c: 50.0,
         ..EstimatorConfig::default()
     };
     let aux = ["t_heatsink_c".to_string(), "f_sw_hz".to_string()];

@@ -1,4 +1,6 @@
-//! Gating, filtering and bookkeeping of the estimator on constructed sample streams.
+//! Gating, filtering and bookkeeping of the estimator's voltage-model path on
+//! constructed sample streams: fusion off, so the output is the low-pass itself
+//! (`estimator_fusion.rs` tests the fused output).
 
 mod common;
 
@@ -36,7 +38,7 @@ fn settles_after_settle_time_of_valid_input() {
     let m = model();
     let config = EstimatorConfig {
         settle_time_s: 3.0,
-        ..EstimatorConfig::default()
+        ..voltage_only()
     };
     let mut est = Estimator::new(m.clone(), config).unwrap();
     let s = analytic_sample(&m, 0, 900.0, -40.0, 35.0, 42.0);
@@ -71,6 +73,14 @@ fn quick() -> EstimatorConfig {
     EstimatorConfig {
         settle_time_s: 0.0,
         filter_time_constant_s: 1.0,
+        ..voltage_only()
+    }
+}
+
+/// The defaults without fusion.
+fn voltage_only() -> EstimatorConfig {
+    EstimatorConfig {
+        fusion: false,
         ..EstimatorConfig::default()
     }
 }
@@ -79,17 +89,18 @@ fn quick() -> EstimatorConfig {
 fn filter_follows_a_temperature_step_with_its_time_constant() {
     let m = model();
     let mut est = Estimator::new(m.clone(), quick()).unwrap();
+    // Past the growing-window start (τ/dt = 10 000 samples), the low-pass runs.
     run(
         &mut est,
         &analytic_sample(&m, 0, 900.0, -40.0, 35.0, 40.0),
         0,
-        10,
+        20_000,
     );
     // One time constant (1 s) after a step 40 -> 50 °C: 1 - 1/e of the way.
     let e = run(
         &mut est,
         &analytic_sample(&m, 0, 900.0, -40.0, 35.0, 50.0),
-        10 * DT_NS,
+        20_000 * DT_NS,
         10_000,
     );
     let expected = 50.0 - 10.0 * (-1.0f64).exp();
@@ -192,10 +203,10 @@ fn current_step_is_a_transient_for_the_hold_off() {
         }
         t += DT_NS;
     }
-    // The step's slew decays within a few slew-filter time constants, then the 0.2 s
+    // The step's slew decays within a few slew-filter time constants, then the 20 ms
     // hold-off runs.
     assert!(
-        (0.2..0.3).contains(&transient_s),
+        (0.02..0.03).contains(&transient_s),
         "transient for {transient_s} s"
     );
 }
@@ -204,7 +215,7 @@ fn current_step_is_a_transient_for_the_hold_off() {
 fn slow_ramps_are_steady_state() {
     let m = model();
     let mut est = Estimator::new(m.clone(), quick()).unwrap();
-    // 100 A/s ramp of iq, below the 500 A/s limit.
+    // 100 A/s ramp of iq, far below the slew limit.
     for k in 0..20_000u64 {
         let iq = 20.0 + 100.0 * k as f64 * 1e-4;
         let s = analytic_sample(&m, 0, 900.0, -40.0, iq, 50.0);
@@ -255,7 +266,7 @@ fn timestamps_backwards_repeated_and_gaps() {
     let later = run(&mut est, &s, 500_000_000 + 2 * DT_NS, 2500);
     assert!(later.is_valid());
     // A gap beyond max_sample_gap_s restarts the filter: settling again (default config).
-    let mut est = Estimator::new(m.clone(), EstimatorConfig::default()).unwrap();
+    let mut est = Estimator::new(m.clone(), voltage_only()).unwrap();
     let settled = run(&mut est, &s, 0, 40_000);
     assert!(settled.is_valid());
     let after_gap = est.step(&InverterSample {
@@ -268,7 +279,7 @@ fn timestamps_backwards_repeated_and_gaps() {
 #[test]
 fn bad_input_does_not_restart_settling() {
     let m = model();
-    let mut est = Estimator::new(m.clone(), EstimatorConfig::default()).unwrap();
+    let mut est = Estimator::new(m.clone(), voltage_only()).unwrap();
     let s = analytic_sample(&m, 0, 900.0, -40.0, 35.0, 55.0);
     assert!(run(&mut est, &s, 0, 40_000).is_valid());
     let bad = est.step(&InverterSample {
@@ -284,12 +295,17 @@ fn bad_input_does_not_restart_settling() {
         })
         .is_valid()
     );
-    // An implausible result (here: an absurd voltage reference within the voltage limit).
-    let absurd = est.step(&InverterSample {
-        timestamp_ns: 40_002 * DT_NS,
-        vq_ref_v: s.vq_ref_v - 30.0,
-        ..s
-    });
+    // An implausible result (here: an absurd voltage reference within the voltage
+    // limit). One such sample is ripple as far as the check can tell; held for
+    // longer than the plausibility pre-filter's time constant it is refused.
+    let mut absurd = Default::default();
+    for k in 0..200 {
+        absurd = est.step(&InverterSample {
+            timestamp_ns: (40_002 + k) * DT_NS,
+            vq_ref_v: s.vq_ref_v - 30.0,
+            ..s
+        });
+    }
     assert!(absurd.flags & flags::BAD_INPUT != 0 && !absurd.is_valid());
     assert!(
         absurd.t_magnet_raw_c > 300.0,
@@ -377,7 +393,7 @@ fn blend_mode_moves_smoothly_through_the_table_switch() {
         selection: SelectionMode::Blend,
         filter_time_constant_s: 0.0,
         settle_time_s: 0.0,
-        ..Default::default()
+        ..voltage_only()
     };
     let mut blend = Estimator::new(m.clone(), config.clone()).unwrap();
     let mut nearest = Estimator::new(

@@ -77,9 +77,11 @@ fn poisoned_sample() -> impl Strategy<Value = (InverterSample, InverterSample, u
 
 fn estimators() -> Vec<Estimator> {
     let model = two_table_model();
+    // Valid from the first sample: the voltage model alone, no filter.
     let quick = EstimatorConfig {
         settle_time_s: 0.0,
         filter_time_constant_s: 0.0,
+        fusion: false,
         ..EstimatorConfig::default()
     };
     vec![

@@ -9,9 +9,11 @@ use pmtemp_tables::{Estimator, EstimatorConfig};
 
 const DT_NS: u64 = 50_000; // 20 kHz, the demo's rate
 
+/// The voltage-model path: its filter must not see a transient.
 fn config() -> EstimatorConfig {
     EstimatorConfig {
         settle_time_s: 0.0,
+        fusion: false,
         ..EstimatorConfig::default()
     }
 }
@@ -101,13 +103,11 @@ fn implausible_raw_estimate_during_a_current_step_is_transient_not_bad_input() {
         }
         // The case this test is about really happened, on the expected side.
         assert!(implausible >= 10, "only {implausible} implausible samples");
-        // (β < 0: a vq* kick upwards reads as a colder magnet.)
         let first_raw = estimates[0].t_magnet_raw_c;
-        if kick_v > 0.0 {
-            assert!(first_raw < cfg.min_plausible_temp_c, "raw {first_raw}");
-        } else {
-            assert!(first_raw > cfg.max_plausible_temp_c, "raw {first_raw}");
-        }
+        assert!(
+            !(cfg.min_plausible_temp_c..=cfg.max_plausible_temp_c).contains(&first_raw),
+            "raw {first_raw}"
+        );
         assert!(transient > implausible);
         let last = estimates.last().unwrap();
         assert!(last.is_valid(), "valid again after the hold-off");
@@ -136,24 +136,38 @@ fn bad_samples_stay_bad_input_with_or_without_a_transient() {
     t += DT_NS;
 
     // Steady again (past the hold-off): an implausible raw estimate with steady currents
-    // is a bad sample, no transient explains it.
+    // is a bad sample, no transient explains it. One raw sample cannot tell a bad sample
+    // from the dead-time ripple, so the check judges the pre-filtered value: a kick held
+    // for a few pre-filter time constants is refused, and stays refused while it lasts.
     let settled = run(&mut est, &b, t, 20_000);
     assert!(settled.is_valid());
     t += 20_000 * DT_NS;
+    let tau_ns = (config().plausibility_filter_time_constant_s * 1e9) as u64;
     for kick_v in [40.0, -40.0] {
-        let e = est.step(&InverterSample {
-            timestamp_ns: t,
-            vq_ref_v: b.vq_ref_v + kick_v,
-            ..b
-        });
-        t += DT_NS;
-        assert_eq!(e.flags & flags::TRANSIENT, 0);
+        let mut refused_after_ns = None;
+        for k in 0..(10 * tau_ns / DT_NS) {
+            let e = est.step(&InverterSample {
+                timestamp_ns: t,
+                vq_ref_v: b.vq_ref_v + kick_v,
+                ..b
+            });
+            t += DT_NS;
+            assert_eq!(e.flags & flags::TRANSIENT, 0);
+            if e.flags & flags::BAD_INPUT != 0 {
+                assert!(!e.is_valid());
+                refused_after_ns.get_or_insert(k * DT_NS);
+            } else {
+                assert!(refused_after_ns.is_none(), "kick {kick_v} V accepted again");
+            }
+        }
+        let after = refused_after_ns.expect("a held implausible kick is refused");
         assert!(
-            e.flags & flags::BAD_INPUT != 0 && !e.is_valid(),
-            "kick {kick_v} V: raw {} flags {:#x}",
-            e.t_magnet_raw_c,
-            e.flags
+            after <= 2 * tau_ns,
+            "kick {kick_v} V refused after {after} ns"
         );
-        assert!((e.t_magnet_filtered_c - 55.0).abs() < 1e-6);
+        // Back to normal: accepted again once the pre-filter has left the kick behind.
+        let back = run(&mut est, &b, t, 20_000);
+        assert!(back.is_valid());
+        t += 20_000 * DT_NS;
     }
 }

@@ -103,6 +103,49 @@ fn fixture_v2_path() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/v2_fixture.pmtt")
 }
 
+fn fixture_v3_path() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/v3_fixture.pmtt")
+}
+
+fn fixture_model_v3() -> CalibratedModel {
+    use pmtemp_tables::thermal::{
+        MagnetNode, ThermalDynamics, ThermalFit, ThermalModel, WindingNode,
+    };
+    let mut m = fixture_model_v2();
+    m.thermal = Some(ThermalModel {
+        dynamics: ThermalDynamics {
+            speed_ref_rad_s: 1508.0,
+            current_ref_a: 250.0,
+            magnet: MagnetNode {
+                to_winding_per_s: 6.7e-4,
+                to_coolant_per_s: 4.4e-4,
+                speed_sq_k_per_s: 0.021,
+                speed_sq_current_sq_k_per_s: 0.049,
+                offset_k_per_s: -0.0021,
+            },
+            winding: WindingNode {
+                to_magnet_per_s: 1.0e-3,
+                to_coolant_per_s: 7.5e-3,
+                current_sq_k_per_s: 0.21,
+                speed_k_per_s: 0.044,
+                offset_k_per_s: 0.0,
+            },
+            reference_coolant_c: 45.0,
+        },
+        magnet_process_noise_k2_per_s: 0.004,
+        winding_process_noise_k2_per_s: 0.02,
+        fit: ThermalFit {
+            blocks: 2400,
+            block_s: 1.0,
+            magnet_rate_rms_k_per_s: 0.001,
+            winding_rate_rms_k_per_s: 0.003,
+            magnet_free_run_rms_c: vec![(10.0, 0.05), (60.0, 0.3)],
+            winding_free_run_rms_c: vec![(10.0, 0.1), (60.0, 0.8)],
+        },
+    });
+    m
+}
+
 /// Equality without dumping two whole models on failure.
 fn assert_same(a: &CalibratedModel, b: &CalibratedModel, what: &str) {
     assert!(a == b, "{what}: models differ");
@@ -120,7 +163,7 @@ fn round_trip_bytes_file_and_json() {
     assert_same(&CalibratedModel::load(&path).unwrap(), &m, "file");
     assert!(!dir.join("model.pmtt.tmp").exists());
     let json = m.to_json();
-    assert!(json.contains("\"format_version\": 2") && json.contains("test-motor-75kW"));
+    assert!(json.contains("\"format_version\": 3") && json.contains("test-motor-75kW"));
     assert_same(&CalibratedModel::from_json(&json).unwrap(), &m, "json");
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -165,7 +208,12 @@ fn every_single_byte_corruption_is_refused() {
             let ok = matches!(
                 (pos, &err),
                 (0..8, TableFileError::BadMagic { .. })
-                    | (8..12, TableFileError::UnsupportedVersion { .. })
+                    // A flip to another supported version is caught by the checksum.
+                    | (
+                        8..12,
+                        TableFileError::UnsupportedVersion { .. }
+                            | TableFileError::ChecksumMismatch { .. }
+                    )
                     | (
                         12..20,
                         TableFileError::Truncated { .. } | TableFileError::TrailingData { .. }
@@ -186,26 +234,26 @@ fn trailing_data_bad_magic_and_version_say_so() {
     let e = CalibratedModel::from_bytes(b"time_s,id_a,iq_a\n0,1,2\n").unwrap_err();
     assert!(e.to_string().starts_with("not a pmtemp table file"), "{e}");
 
-    let mut v3 = fixture_model().to_bytes();
-    v3[8..12].copy_from_slice(&3u32.to_le_bytes());
-    let n = v3.len();
-    let crc = crc32fast::hash(&v3[..n - 4]);
-    v3[n - 4..].copy_from_slice(&crc.to_le_bytes());
-    let e = CalibratedModel::from_bytes(&v3).unwrap_err();
+    let mut v4 = fixture_model().to_bytes();
+    v4[8..12].copy_from_slice(&4u32.to_le_bytes());
+    let n = v4.len();
+    let crc = crc32fast::hash(&v4[..n - 4]);
+    v4[n - 4..].copy_from_slice(&crc.to_le_bytes());
+    let e = CalibratedModel::from_bytes(&v4).unwrap_err();
     assert!(
         matches!(
             e,
             TableFileError::UnsupportedVersion {
-                found: 3,
-                supported: &[1, 2]
+                found: 4,
+                supported: &[1, 2, 3]
             }
         ),
         "{e}"
     );
-    assert!(e.to_string().contains("version 3"), "{e}");
+    assert!(e.to_string().contains("version 4"), "{e}");
     // The header of an intact file of another version is still readable.
-    let (version, header) = read_header(&v3).unwrap();
-    assert_eq!((version, header.motor_id.as_str()), (3, "PM75-0001"));
+    let (version, header) = read_header(&v4).unwrap();
+    assert_eq!((version, header.motor_id.as_str()), (4, "PM75-0001"));
 }
 
 #[test]
@@ -279,7 +327,7 @@ fn json_export_is_checked_too() {
     let m = fixture_model();
     let json = m
         .to_json()
-        .replace("\"format_version\": 2", "\"format_version\": 9");
+        .replace("\"format_version\": 3", "\"format_version\": 9");
     assert!(matches!(
         CalibratedModel::from_json(&json),
         Err(TableFileError::UnsupportedVersion { found: 9, .. })
@@ -300,13 +348,13 @@ fn v1_fixture_still_loads() {
     // A version 1 file has no extension and no channel references.
     assert!(m.extension.is_empty() && m.channel_references.is_empty());
     assert_same(&m, &fixture_model(), "v1 fixture");
-    // Re-saved, it is a version 2 file with the same content.
+    // Re-saved, it is a version 3 file with the same content.
     let again = m.to_bytes();
-    assert_eq!(u32::from_le_bytes(again[8..12].try_into().unwrap()), 2);
+    assert_eq!(u32::from_le_bytes(again[8..12].try_into().unwrap()), 3);
     assert_same(
         &CalibratedModel::from_bytes(&again).unwrap(),
         &m,
-        "v1 re-saved as v2",
+        "v1 re-saved as v3",
     );
 }
 
@@ -320,15 +368,45 @@ fn v2_fixture_still_loads() {
         &fixture_model_v2(),
         "v2 fixture",
     );
+    assert!(
+        CalibratedModel::from_bytes(&bytes)
+            .unwrap()
+            .thermal
+            .is_none()
+    );
+}
+
+/// Same for format 3, with a thermal model.
+#[test]
+fn v3_fixture_still_loads() {
+    let bytes = std::fs::read(fixture_v3_path()).expect("tests/data/v3_fixture.pmtt is checked in");
+    assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 3);
+    assert_same(
+        &CalibratedModel::from_bytes(&bytes).unwrap(),
+        &fixture_model_v3(),
+        "v3 fixture",
+    );
     assert_eq!(
-        FORMAT_VERSION, 2,
-        "a new version must keep the tests for v1 and v2 and add its own fixture"
+        FORMAT_VERSION, 3,
+        "a new version must keep the tests for v1 to v3 and add its own fixture"
     );
     assert_same(
-        &CalibratedModel::from_json(&fixture_model_v2().to_json()).unwrap(),
-        &fixture_model_v2(),
-        "v2 json",
+        &CalibratedModel::from_json(&fixture_model_v3().to_json()).unwrap(),
+        &fixture_model_v3(),
+        "v3 json",
     );
+}
+
+#[test]
+fn an_invalid_thermal_model_is_refused_with_its_field() {
+    let mut m = fixture_model_v3();
+    if let Some(t) = m.thermal.as_mut() {
+        t.dynamics.magnet.to_coolant_per_s = -1.0;
+    }
+    let text = CalibratedModel::from_bytes(&m.to_bytes())
+        .unwrap_err()
+        .to_string();
+    assert!(text.contains("magnet.to_coolant_per_s"), "{text}");
 }
 
 #[test]
@@ -351,13 +429,13 @@ fn an_invalid_extension_is_refused_with_its_term() {
     );
 }
 
-/// Regenerates the v2 fixture: `cargo test -p pmtemp-tables --test file_format --
+/// Regenerates the v3 fixture: `cargo test -p pmtemp-tables --test file_format --
 /// --ignored`. Only for a deliberate new fixture; never to make a loading test pass.
-/// (The v1 fixture can no longer be written: this build writes version 2.)
+/// (The v1 and v2 fixtures can no longer be written: this build writes version 3.)
 #[test]
 #[ignore]
-fn write_v2_fixture() {
-    let path = fixture_v2_path();
+fn write_v3_fixture() {
+    let path = fixture_v3_path();
     std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-    std::fs::write(&path, fixture_model_v2().to_bytes()).unwrap();
+    std::fs::write(&path, fixture_model_v3().to_bytes()).unwrap();
 }

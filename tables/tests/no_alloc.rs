@@ -43,6 +43,8 @@ fn ten_thousand_steps_allocate_nothing() {
     // Settles within the 0.1 s between disturbances.
     let config = EstimatorConfig {
         settle_time_s: 0.02,
+        // This model's sigmas are large on purpose; validity is not what is tested.
+        max_valid_uncertainty_c: 50.0,
         ..EstimatorConfig::default()
     };
     let mut estimators = [

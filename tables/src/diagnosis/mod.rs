@@ -405,7 +405,11 @@ impl Evaluator {
                     .cloned()
                     .collect(),
             };
-            Some(Estimator::with_aux_channels(m, config.clone(), &aux)?)
+            Some(Estimator::with_aux_channels(
+                m,
+                segment_config(config),
+                &aux,
+            )?)
         } else {
             None
         };
@@ -489,8 +493,19 @@ fn estimator_for(
             max: AUX_CHANNELS,
         });
     }
-    let est = Estimator::with_aux_channels(model.clone(), config.clone(), &aux)?;
+    let est = Estimator::with_aux_channels(model.clone(), segment_config(config), &aux)?;
     Ok((est, aux))
+}
+
+/// The estimator settings for one sample of segment means: a segment is steady by
+/// construction, so there is no derivative to take and nothing to fuse; the single
+/// sample is eq. (3) itself.
+fn segment_config(config: &EstimatorConfig) -> EstimatorConfig {
+    EstimatorConfig {
+        dynamic_q_axis: false,
+        fusion: false,
+        ..config.clone()
+    }
 }
 
 /// Role of a design-matrix column.
