@@ -47,6 +47,50 @@
 //! `max(ramp_s, speed_ramp_s)` when the speed changes), then holds them for `hold_s`.
 //! The first step starts at its targets with the plant in steady state.
 //!
+//! `hold_s` and `ramp_s` are each a number, a list or a range ([`crate::Span`]): a list
+//! draws one of its values per step (`ramp_s = [0, 0, 0.2, 1.0]`: half steps, half
+//! ramps), `{ min = 0.1, max = 2 }` draws uniformly in the range. Draws come from the
+//! seed.
+//!
+//! A block with `duration_s` is a random block: it does not run every combination but
+//! draws steps (speed, `id_a` and `iq_a` each uniformly and independently from their
+//! lists, hold and ramp from their spans) until it has lasted `duration_s`; a
+//! remainder shorter than the shortest hold lengthens the last step. `repeat` and
+//! `shuffle` do not apply to it.
+//!
+//! ```
+//! let s = pmtemp_sim::Scenario::from_toml_str(r#"
+//! [[steps]]
+//! label = "random load, 30 s"
+//! duration_s = 30
+//! speed_rpm = [1200, 1800]
+//! id_a = [0, -20, -60]
+//! iq_a = [-50, 0, 50, 120]
+//! hold_s = { min = 0.1, max = 2.0 }
+//! ramp_s = [0, 0, 0.3, 1.0]
+//! "#).unwrap();
+//! assert!((s.duration_s() - 30.0).abs() < 1e-9);
+//! ```
+//!
+//! ## Speed profile: `speed_profile_rpm`
+//!
+//! A top-level `speed_profile_rpm` (a [`Signal`](crate::Signal), usually `points`)
+//! drives the speed over time, independent of the current steps, for drive cycles:
+//! accelerations, decelerations and standstill while the currents step and ramp on
+//! their own schedule. The steps then leave `speed_rpm` out (an error otherwise); the
+//! speed holds its last knot after the end of the profile.
+//!
+//! ```
+//! let s = pmtemp_sim::Scenario::from_toml_str(r#"
+//! speed_profile_rpm = { points = [[0, 0], [2, 0], [8, 1800], [20, 1800], [26, 0]] }
+//! [[steps]]
+//! duration_s = 30
+//! iq_a = [0, 40, 80]
+//! hold_s = { min = 0.5, max = 1.5 }
+//! "#).unwrap();
+//! assert!(s.expand_steps().iter().all(|st| st.speed_rpm.is_nan()));
+//! ```
+//!
 //! ## Inheriting: `base`
 //!
 //! `base = "grid-30"` at the top of a file starts from that built-in scenario and
@@ -56,9 +100,9 @@
 //! [`Scenario::with_overrides`] applies the same merge to a scenario in memory, which
 //! takes dotted keys too: `effects.vdc_dead_time = 0` or `seed = 7`.
 
-use crate::signal::{Signal, Values};
-use rand::SeedableRng;
+use crate::signal::{Signal, Span, Values};
 use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -453,7 +497,9 @@ impl Effects {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StepBlock {
-    /// Mechanical speed held by the load machine, min⁻¹: one value or a list.
+    /// Mechanical speed held by the load machine, min⁻¹: one value or a list. Left out
+    /// (empty) when the scenario's `speed_profile_rpm` drives the speed instead.
+    #[serde(default = "no_values")]
     pub speed_rpm: Values,
     /// d-axis current reference, A: one value or a list.
     #[serde(default)]
@@ -461,12 +507,13 @@ pub struct StepBlock {
     /// q-axis current reference, A: one value or a list.
     #[serde(default)]
     pub iq_a: Values,
-    /// Time each step holds its targets after its transition, s.
-    pub hold_s: f64,
+    /// Time each step holds its targets after its transition, s: a number, a list to
+    /// draw from, or `{ min, max }` (see [`Span`]).
+    pub hold_s: Span,
     /// Transition time of the current references, s (0: a step; the current loop's lag
-    /// still smooths it).
+    /// still smooths it); a number, a list to draw from, or `{ min, max }`.
     #[serde(default)]
-    pub ramp_s: f64,
+    pub ramp_s: Span,
     /// Transition time when the speed changes, s.
     #[serde(default = "default_speed_ramp_s")]
     pub speed_ramp_s: f64,
@@ -476,9 +523,18 @@ pub struct StepBlock {
     /// Shuffle the (id, iq) combinations at each speed (seeded), instead of a staircase.
     #[serde(default)]
     pub shuffle: bool,
+    /// Random block: instead of running every combination, draw steps (speed, id and
+    /// iq each uniformly from their lists, hold and ramp from their spans) until the
+    /// block has lasted this long, s. Excludes `repeat` and `shuffle`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub duration_s: Option<f64>,
     /// Free text for the reader; not used.
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub label: String,
+}
+
+fn no_values() -> Values {
+    Values(Vec::new())
 }
 
 fn default_speed_ramp_s() -> f64 {
@@ -492,7 +548,7 @@ fn one() -> u32 {
 /// An expanded step: targets and timing.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Step {
-    /// Mechanical speed target, min⁻¹.
+    /// Mechanical speed target, min⁻¹; NaN when `speed_profile_rpm` drives the speed.
     pub speed_rpm: f64,
     /// d-axis current reference target, A.
     pub id_a: f64,
@@ -528,6 +584,11 @@ pub struct Scenario {
     pub sensors: SensorConfig,
     /// `[effects]`: switches and scales of the physical effects.
     pub effects: Effects,
+    /// Mechanical speed over time, min⁻¹ (a [`Signal`], e.g. `{ points = [[0, 0],
+    /// [8, 1800], ...] }`): a drive cycle's accelerations, decelerations and standstill,
+    /// independent of the current steps. When given, the steps carry no `speed_rpm`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub speed_profile_rpm: Option<Signal>,
     /// What the drive does, block after block.
     pub steps: Vec<StepBlock>,
 }
@@ -545,6 +606,7 @@ impl Default for Scenario {
             thermal: ThermalConfig::default(),
             sensors: SensorConfig::default(),
             effects: Effects::default(),
+            speed_profile_rpm: None,
             steps: Vec::new(),
         }
     }
@@ -592,6 +654,45 @@ const BUILTINS: &[(&str, &str)] = &[
         "validate-wide",
         include_str!("../scenarios/validate-wide.toml"),
     ),
+    ("thermal-id", include_str!("../scenarios/thermal-id.toml")),
+    (
+        "drive-cycle-2k",
+        include_str!("../scenarios/drive-cycle-2k.toml"),
+    ),
+    (
+        "drive-cycle-10k",
+        include_str!("../scenarios/drive-cycle-10k.toml"),
+    ),
+    ("standstill", include_str!("../scenarios/standstill.toml")),
+    ("steps-2k", include_str!("../scenarios/steps-2k.toml")),
+    (
+        "steps-2k-400ms",
+        include_str!("../scenarios/steps-2k-400ms.toml"),
+    ),
+    (
+        "second-motor",
+        include_str!("../scenarios/second-motor.toml"),
+    ),
+    (
+        "second-motor-backemf",
+        include_str!("../scenarios/second-motor-backemf.toml"),
+    ),
+    (
+        "second-motor-staircase-30",
+        include_str!("../scenarios/second-motor-staircase-30.toml"),
+    ),
+    (
+        "second-motor-staircase-70",
+        include_str!("../scenarios/second-motor-staircase-70.toml"),
+    ),
+    (
+        "second-motor-grid-30",
+        include_str!("../scenarios/second-motor-grid-30.toml"),
+    ),
+    (
+        "second-motor-grid-70",
+        include_str!("../scenarios/second-motor-grid-70.toml"),
+    ),
 ];
 
 const BUILTIN_NAMES: &[&str] = &[
@@ -608,6 +709,18 @@ const BUILTIN_NAMES: &[&str] = &[
     "validate-fsw",
     "validate-heatsink",
     "validate-wide",
+    "thermal-id",
+    "drive-cycle-2k",
+    "drive-cycle-10k",
+    "standstill",
+    "steps-2k",
+    "steps-2k-400ms",
+    "second-motor",
+    "second-motor-backemf",
+    "second-motor-staircase-30",
+    "second-motor-staircase-70",
+    "second-motor-grid-30",
+    "second-motor-grid-70",
 ];
 
 /// Deepest chain of `base` references followed.
@@ -730,10 +843,43 @@ impl Scenario {
     pub fn expand_steps(&self) -> Vec<Step> {
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         rng.set_stream(STREAM_SHUFFLE);
+        // Draws of random spans and random blocks have their own stream, so that the
+        // shuffles of scenarios without them stay what they always were.
+        let mut draws = ChaCha8Rng::seed_from_u64(self.seed);
+        draws.set_stream(STREAM_DRAWS);
         let mut out: Vec<Step> = Vec::new();
         for block in &self.steps {
+            // NaN stands for "the speed profile decides"; NaN never equals itself, so
+            // speed changes are told by `same_speed`.
+            let speeds: &[f64] = if block.speed_rpm.0.is_empty() {
+                &[f64::NAN]
+            } else {
+                &block.speed_rpm.0
+            };
+            let same_speed = |a: f64, b: f64| a == b || (a.is_nan() && b.is_nan());
+            let transition = |out: &[Step], speed_rpm: f64, draws: &mut ChaCha8Rng| {
+                let ramp_s = block.ramp_s.draw(draws);
+                match out.last() {
+                    None => 0.0,
+                    Some(prev) if !same_speed(prev.speed_rpm, speed_rpm) => {
+                        ramp_s.max(block.speed_ramp_s)
+                    }
+                    Some(_) => ramp_s,
+                }
+            };
+            if let Some(block_s) = block.duration_s {
+                Self::expand_random_block(
+                    block,
+                    block_s,
+                    speeds,
+                    &mut out,
+                    &mut draws,
+                    |o, v, d| transition(o, v, d),
+                );
+                continue;
+            }
             for _ in 0..block.repeat {
-                for &speed_rpm in &block.speed_rpm.0 {
+                for &speed_rpm in speeds {
                     let mut currents: Vec<(f64, f64)> = block
                         .id_a
                         .0
@@ -744,25 +890,66 @@ impl Scenario {
                         currents.shuffle(&mut rng);
                     }
                     for (id_a, iq_a) in currents {
-                        let transition_s = match out.last() {
-                            None => 0.0,
-                            Some(prev) if prev.speed_rpm != speed_rpm => {
-                                block.ramp_s.max(block.speed_ramp_s)
-                            }
-                            Some(_) => block.ramp_s,
-                        };
+                        let transition_s = transition(&out, speed_rpm, &mut draws);
                         out.push(Step {
                             speed_rpm,
                             id_a,
                             iq_a,
                             transition_s,
-                            hold_s: block.hold_s,
+                            hold_s: block.hold_s.draw(&mut draws),
                         });
                     }
                 }
             }
         }
         out
+    }
+
+    /// Steps drawn at random until `block_s` is filled. A remainder shorter than the
+    /// shortest hold is given to the step before rather than made a step of its own,
+    /// so every hold stays within the block's `hold_s`.
+    fn expand_random_block(
+        block: &StepBlock,
+        block_s: f64,
+        speeds: &[f64],
+        out: &mut Vec<Step>,
+        draws: &mut ChaCha8Rng,
+        transition: impl Fn(&[Step], f64, &mut ChaCha8Rng) -> f64,
+    ) {
+        let pick = |vs: &[f64], draws: &mut ChaCha8Rng| match vs {
+            [] => 0.0,
+            [v] => *v,
+            vs => vs[draws.random_range(0..vs.len())],
+        };
+        let first_in_block = out.len();
+        let mut t_s = 0.0;
+        while t_s < block_s {
+            let speed_rpm = pick(speeds, draws);
+            let id_a = pick(&block.id_a.0, draws);
+            let iq_a = pick(&block.iq_a.0, draws);
+            let transition_s = transition(out, speed_rpm, draws).min(block_s - t_s);
+            let hold_s = block.hold_s.draw(draws);
+            let left_s = block_s - t_s - transition_s;
+            let hold_s = if hold_s >= left_s || hold_s <= 0.0 {
+                left_s
+            } else {
+                hold_s
+            };
+            if hold_s < block.hold_s.min_s() && out.len() > first_in_block {
+                if let Some(prev) = out.last_mut() {
+                    prev.hold_s += block_s - t_s;
+                }
+                break;
+            }
+            out.push(Step {
+                speed_rpm,
+                id_a,
+                iq_a,
+                transition_s,
+                hold_s,
+            });
+            t_s += transition_s + hold_s;
+        }
     }
 
     /// Checks every value against its allowed range; errors name the key.
@@ -990,16 +1177,46 @@ impl Scenario {
                 "at least one [[steps]] block is needed to say what the drive does",
             ));
         }
+        let span = |key: &str, s: &Span| -> Result<(), ScenarioError> {
+            s.validate(key)
+                .map_err(|(key, reason)| ScenarioError::Invalid { key, reason })
+        };
+        if let Some(p) = &self.speed_profile_rpm {
+            signal("speed_profile_rpm", p)?;
+            if let Some([_, v]) = p.points.iter().find(|[_, v]| v.abs() > 100_000.0) {
+                return Err(ScenarioError::invalid(
+                    "speed_profile_rpm.points",
+                    format!("{v} min^-1 is beyond any motor (limit ±100000)"),
+                ));
+            }
+        }
         for (i, b) in self.steps.iter().enumerate() {
             let key = |k: &str| format!("steps[{i}].{k}");
+            match (&self.speed_profile_rpm, b.speed_rpm.0.is_empty()) {
+                (Some(_), false) => {
+                    return Err(ScenarioError::invalid(
+                        key("speed_rpm"),
+                        "leave it out: speed_profile_rpm gives the speed of every step",
+                    ));
+                }
+                (None, true) => {
+                    return Err(ScenarioError::invalid(
+                        key("speed_rpm"),
+                        "needs at least one value (or give speed_profile_rpm)",
+                    ));
+                }
+                _ => {}
+            }
+            for (k, values) in [("id_a", &b.id_a), ("iq_a", &b.iq_a)] {
+                if values.0.is_empty() {
+                    return Err(ScenarioError::invalid(key(k), "needs at least one value"));
+                }
+            }
             for (k, values) in [
                 ("speed_rpm", &b.speed_rpm),
                 ("id_a", &b.id_a),
                 ("iq_a", &b.iq_a),
             ] {
-                if values.0.is_empty() {
-                    return Err(ScenarioError::invalid(key(k), "needs at least one value"));
-                }
                 if let Some(v) = values.0.iter().find(|v| !v.is_finite()) {
                     return Err(ScenarioError::invalid(
                         key(k),
@@ -1013,11 +1230,35 @@ impl Scenario {
                     format!("{v} min^-1 is beyond any motor (limit ±100000)"),
                 ));
             }
-            non_negative(&key("hold_s"), b.hold_s)?;
-            non_negative(&key("ramp_s"), b.ramp_s)?;
+            span(&key("hold_s"), &b.hold_s)?;
+            span(&key("ramp_s"), &b.ramp_s)?;
             non_negative(&key("speed_ramp_s"), b.speed_ramp_s)?;
             if b.repeat == 0 {
                 return Err(ScenarioError::invalid(key("repeat"), "must be at least 1"));
+            }
+            if let Some(block_s) = b.duration_s {
+                positive(&key("duration_s"), block_s)?;
+                if b.repeat != 1 || b.shuffle {
+                    return Err(ScenarioError::invalid(
+                        key("duration_s"),
+                        "a random block (duration_s) draws its steps; leave out repeat and shuffle",
+                    ));
+                }
+                let shortest_s = b.hold_s.min_s();
+                if shortest_s <= 0.0 {
+                    return Err(ScenarioError::invalid(
+                        key("hold_s"),
+                        "a random block (duration_s) needs holds > 0",
+                    ));
+                }
+                if block_s / shortest_s > 1.0e7 {
+                    return Err(ScenarioError::invalid(
+                        key("duration_s"),
+                        format!(
+                            "{block_s} s of holds down to {shortest_s} s is more than 1e7 steps"
+                        ),
+                    ));
+                }
             }
         }
         let duration_s = self.duration_s();
@@ -1040,6 +1281,8 @@ impl Scenario {
 
 /// Random stream used for shuffling steps (others: crate::simulator).
 pub(crate) const STREAM_SHUFFLE: u64 = 1;
+/// Random stream of per-step span draws and random blocks.
+pub(crate) const STREAM_DRAWS: u64 = 2;
 
 /// `over` merged into `base`: tables key by key, anything else replaced.
 fn merge_tables(base: &mut toml::Table, over: toml::Table) {

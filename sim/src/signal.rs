@@ -226,6 +226,169 @@ impl<'de> Deserialize<'de> for Values {
     }
 }
 
+/// A per-step duration, s: a number (always that), a list (one of its values per step,
+/// uniformly: `ramp_s = [0, 0, 0.3, 1.5]` mixes steps and ramps) or `{ min, max }`
+/// (uniform in the range: `hold_s = { min = 0.1, max = 2 }`). Draws come from the
+/// scenario seed, so a scenario is reproducible.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Span {
+    /// Always this value, s.
+    Fixed(f64),
+    /// One of these values, drawn per step, s.
+    Choice(Vec<f64>),
+    /// Uniform in `[min, max]`, drawn per step, s.
+    Range {
+        /// Shortest, s.
+        min: f64,
+        /// Longest, s.
+        max: f64,
+    },
+}
+
+impl Span {
+    /// The value for one step; draws from `rng` only when the span is random, so fixed
+    /// spans leave every other random choice of a scenario where it was.
+    pub(crate) fn draw<R: Rng>(&self, rng: &mut R) -> f64 {
+        match self {
+            Span::Fixed(v) => *v,
+            Span::Choice(vs) => vs[rng.random_range(0..vs.len())],
+            Span::Range { min, max } => {
+                if max > min {
+                    rng.random_range(*min..=*max)
+                } else {
+                    *min
+                }
+            }
+        }
+    }
+
+    /// The shortest value a draw can give, s.
+    pub fn min_s(&self) -> f64 {
+        match self {
+            Span::Fixed(v) => *v,
+            Span::Choice(vs) => vs.iter().copied().fold(f64::INFINITY, f64::min),
+            Span::Range { min, .. } => *min,
+        }
+    }
+
+    /// The longest value a draw can give, s.
+    pub fn max_s(&self) -> f64 {
+        match self {
+            Span::Fixed(v) => *v,
+            Span::Choice(vs) => vs.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            Span::Range { max, .. } => *max,
+        }
+    }
+
+    /// Checks the span; `key` is its scenario key, used in the error.
+    pub(crate) fn validate(&self, key: &str) -> Result<(), (String, String)> {
+        let check = |k: String, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err((
+                    k,
+                    format!("must be a finite number of seconds >= 0, found {v}"),
+                ))
+            }
+        };
+        match self {
+            Span::Fixed(v) => check(key.to_string(), *v),
+            Span::Choice(vs) => {
+                if vs.is_empty() {
+                    return Err((key.to_string(), "a list needs at least one value".into()));
+                }
+                for (i, v) in vs.iter().enumerate() {
+                    check(format!("{key}[{i}]"), *v)?;
+                }
+                Ok(())
+            }
+            Span::Range { min, max } => {
+                check(format!("{key}.min"), *min)?;
+                check(format!("{key}.max"), *max)?;
+                if max < min {
+                    return Err((
+                        format!("{key}.max"),
+                        format!("must be >= min ({min}), found {max}"),
+                    ));
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+impl Default for Span {
+    fn default() -> Self {
+        Span::Fixed(0.0)
+    }
+}
+
+impl From<f64> for Span {
+    fn from(v: f64) -> Self {
+        Span::Fixed(v)
+    }
+}
+
+impl Serialize for Span {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        match self {
+            Span::Fixed(v) => s.serialize_f64(*v),
+            Span::Choice(vs) => vs.serialize(s),
+            Span::Range { min, max } => {
+                let mut m = s.serialize_map(Some(2))?;
+                m.serialize_entry("min", min)?;
+                m.serialize_entry("max", max)?;
+                m.end()
+            }
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SpanRange {
+    min: f64,
+    max: f64,
+}
+
+impl<'de> Deserialize<'de> for Span {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = Span;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a number of seconds, a list of them, or a table { min, max }")
+            }
+            fn visit_f64<E: de::Error>(self, v: f64) -> Result<Span, E> {
+                Ok(Span::Fixed(v))
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<Span, E> {
+                Ok(Span::Fixed(v as f64))
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<Span, E> {
+                Ok(Span::Fixed(v as f64))
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Span, A::Error> {
+                let mut out = Vec::new();
+                while let Some(v) = seq.next_element::<f64>()? {
+                    out.push(v);
+                }
+                Ok(Span::Choice(out))
+            }
+            fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<Span, A::Error> {
+                let r = SpanRange::deserialize(de::value::MapAccessDeserializer::new(map))?;
+                Ok(Span::Range {
+                    min: r.min,
+                    max: r.max,
+                })
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
 /// A [`Signal`] prepared for evaluation at increasing times without allocation.
 #[derive(Debug, Clone)]
 pub(crate) struct SignalRt {

@@ -168,6 +168,10 @@ pub struct Simulator {
     magnet: Option<SignalRt>,
     winding: Option<SignalRt>,
     heatsink: Option<SignalRt>,
+    speed_profile: Option<SignalRt>,
+    /// Speed of the profile at the previous sample and when it last changed, s.
+    profile_last_rpm: f64,
+    profile_changed_t_s: f64,
     id_a: f64,
     iq_a: f64,
     theta_e_rad: f64,
@@ -241,6 +245,8 @@ impl Simulator {
         let mut magnet = th.magnet_c.as_ref().map(|x| sig(x, 4));
         let mut winding = th.winding_c.as_ref().map(|x| sig(x, 5));
         let mut heatsink = th.heatsink_c.as_ref().map(|x| sig(x, 6));
+        let mut speed_profile = s.speed_profile_rpm.as_ref().map(|x| sig(x, 7));
+        let profile_last_rpm = speed_profile.as_mut().map_or(0.0, |x| x.at(0.0));
         let initial = |scripted: &mut Option<SignalRt>, given: Option<f64>| {
             scripted
                 .as_mut()
@@ -286,6 +292,9 @@ impl Simulator {
             magnet,
             winding,
             heatsink,
+            speed_profile,
+            profile_last_rpm,
+            profile_changed_t_s: f64::NEG_INFINITY,
             id_a: first[1],
             iq_a: first[2],
             theta_e_rad: 0.0,
@@ -341,8 +350,22 @@ impl Simulator {
         } else {
             (sg.to, false)
         };
-        let [speed_rpm, id_ref_a, iq_ref_a] = targets;
-        let settled = !in_transition && t_s >= sg.t_hold_s + SETTLE_TAUS * self.current_tau_s;
+        let [step_speed_rpm, id_ref_a, iq_ref_a] = targets;
+        let mut settled = !in_transition && t_s >= sg.t_hold_s + SETTLE_TAUS * self.current_tau_s;
+        let speed_rpm = match self.speed_profile.as_mut() {
+            None => step_speed_rpm,
+            Some(profile) => {
+                let v = profile.at(t_s);
+                if v != self.profile_last_rpm {
+                    self.profile_changed_t_s = t_s;
+                    self.profile_last_rpm = v;
+                }
+                // The same settling rule as after a step: a speed that has just stopped
+                // changing leaves the currents' ΔVq and dψ/dt transients behind it.
+                settled &= t_s >= self.profile_changed_t_s + SETTLE_TAUS * self.current_tau_s;
+                v
+            }
+        };
 
         // Inputs and temperatures.
         let vdc_v = self.vdc.at(t_s);

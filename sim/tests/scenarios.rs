@@ -187,9 +187,15 @@ fn builtins_hold_steps_long_enough_and_stay_in_range() {
                 "{name}: {st:?} too short to settle"
             );
         }
-        assert!(s.duration_s() <= 120.0, "{name}: {} s", s.duration_s());
+        // Long recordings are the point of a few scenarios; every other one stays quick.
+        let (max_s, max_rows) = match *name {
+            "thermal-id" => (2400.0, 2.5e6),
+            "drive-cycle-2k" | "drive-cycle-10k" | "standstill" => (180.0, 1.6e6),
+            _ => (120.0, 1.0e6),
+        };
+        assert!(s.duration_s() <= max_s, "{name}: {} s", s.duration_s());
         let rows = s.duration_s() * s.sample_rate_hz();
-        assert!(rows <= 1.0e6, "{name}: {rows} rows");
+        assert!(rows <= max_rows, "{name}: {rows} rows");
     }
     // Stage 1 really is at zero current over a temperature sweep.
     let b = Scenario::builtin("backemf").unwrap();
@@ -350,4 +356,264 @@ fn rows_streamed_sample_by_sample_are_the_recording() {
         rows += 1;
     }
     assert_eq!(rows, rec.len());
+}
+
+#[test]
+fn spans_parse_as_number_list_or_range_and_errors_name_the_key() {
+    use pmtemp_sim::Span;
+    let s = Scenario::from_toml_str(
+        "[[steps]]\nspeed_rpm = 1000\niq_a = [0, 10, 20]\nhold_s = { min = 0.2, max = 0.4 }\nramp_s = [0, 0.1]\n",
+    )
+    .unwrap();
+    assert_eq!(s.steps[0].hold_s, Span::Range { min: 0.2, max: 0.4 });
+    assert_eq!(s.steps[0].ramp_s, Span::Choice(vec![0.0, 0.1]));
+    assert_eq!(s.with_overrides("").unwrap(), s, "spans round-trip");
+    let steps = s.expand_steps();
+    assert!(steps.iter().all(|st| (0.2..=0.4).contains(&st.hold_s)));
+    assert!(
+        steps[1..]
+            .iter()
+            .all(|st| st.transition_s == 0.0 || st.transition_s == 0.1)
+    );
+
+    let cases = [
+        ("hold_s = { min = 0.5, max = 0.2 }", "steps[0].hold_s.max"),
+        ("hold_s = { min = -1, max = 0.2 }", "steps[0].hold_s.min"),
+        ("hold_s = []", "steps[0].hold_s"),
+        ("hold_s = 1\nramp_s = [0, -0.1]", "steps[0].ramp_s[1]"),
+        ("hold_s = 1\nduration_s = 0", "steps[0].duration_s"),
+        (
+            "hold_s = 1\nduration_s = 5\nrepeat = 2",
+            "steps[0].duration_s",
+        ),
+        ("hold_s = [0, 1]\nduration_s = 5", "steps[0].hold_s"),
+    ];
+    for (text, key) in cases {
+        let e = err(&format!("[[steps]]\nspeed_rpm = 100\n{text}\n"));
+        assert_eq!(e.key(), Some(key), "{text}: {e}");
+    }
+    let e = err("[[steps]]\nspeed_rpm = 100\nhold_s = { min = 1, longest = 2 }\n");
+    assert!(e.key().unwrap().starts_with("steps[0].hold_s"), "{e}");
+    assert!(e.to_string().contains("longest"), "{e}");
+}
+
+#[test]
+fn random_blocks_fill_their_duration_with_seeded_draws() {
+    let text = "seed = 4\n[[steps]]\nduration_s = 3\nhold_s = 1\nspeed_rpm = 1200\n\
+                [[steps]]\nduration_s = 40\nspeed_rpm = [1000, 2000]\nid_a = [0, -30]\n\
+                iq_a = [-50, 0, 50, 100]\nhold_s = { min = 0.1, max = 2 }\n\
+                ramp_s = [0, 0.5]\nspeed_ramp_s = 0.8\n";
+    let s = Scenario::from_toml_str(text).unwrap();
+    assert!((s.duration_s() - 43.0).abs() < 1e-9, "{}", s.duration_s());
+    let steps = s.expand_steps();
+    let block: Vec<_> = steps.iter().skip(3).collect();
+    assert_eq!(
+        steps.len() - block.len(),
+        3,
+        "the fixed block: three 1 s holds"
+    );
+    assert!(block.len() > 20, "{} steps drawn", block.len());
+    assert!(block.iter().all(|st| st.hold_s >= 0.1 - 1e-12));
+    // The remainder lengthens the last step, by less than the shortest hold.
+    assert!(block[..block.len() - 1].iter().all(|st| st.hold_s <= 2.0));
+    assert!(block.last().unwrap().hold_s < 2.1);
+    let speeds: std::collections::BTreeSet<i64> =
+        block.iter().map(|st| st.speed_rpm as i64).collect();
+    assert_eq!(speeds, [1000, 2000].into());
+    // Steps and ramps both occur; a speed change takes at least speed_ramp_s.
+    assert!(block.iter().any(|st| st.transition_s == 0.0));
+    assert!(block.iter().any(|st| st.transition_s == 0.5));
+    for w in steps.windows(2) {
+        if w[0].speed_rpm != w[1].speed_rpm {
+            assert!(w[1].transition_s >= 0.8, "{:?}", w[1]);
+        }
+    }
+    assert_eq!(steps, s.expand_steps(), "reproducible");
+    let other = s.with_overrides("seed = 5").unwrap();
+    assert_ne!(steps, other.expand_steps(), "another seed, other draws");
+    assert!((other.duration_s() - 43.0).abs() < 1e-9);
+}
+
+#[test]
+fn a_speed_profile_drives_the_speed_and_steps_may_not_give_one() {
+    let s = Scenario::from_toml_str(
+        "sample_rate_hz = 1000\nspeed_profile_rpm = { points = [[0, 0], [1, 0], [3, 1200], [6, 1200]] }\n\
+         [[steps]]\niq_a = [0, 50]\nhold_s = 3\n",
+    )
+    .unwrap();
+    let xs: Vec<_> = Simulator::new(&s).unwrap().collect();
+    assert_eq!(xs.len(), 6000);
+    let at = |t: f64| xs[(t * 1000.0) as usize].truth;
+    assert_eq!(at(0.5).speed_rpm, 0.0);
+    assert!((at(2.0).speed_rpm - 600.0).abs() < 1e-6);
+    assert!((at(4.0).speed_rpm - 1200.0).abs() < 1e-6);
+    // Accelerating is not settled even within a current hold; cruising is.
+    assert!(at(0.5).settled && !at(2.0).settled && at(4.0).settled);
+    assert!(at(3.005).speed_rpm == 1200.0 && !at(3.005).settled);
+    assert_eq!((at(2.9).iq_ref_a, at(3.5).iq_ref_a), (0.0, 50.0));
+
+    let e = err("speed_profile_rpm = 100\n[[steps]]\nspeed_rpm = 100\nhold_s = 1\n");
+    assert_eq!(e.key(), Some("steps[0].speed_rpm"), "{e}");
+    let e = err("[[steps]]\nhold_s = 1\n");
+    assert_eq!(e.key(), Some("steps[0].speed_rpm"), "{e}");
+    let e = err("speed_profile_rpm = { points = [[0, 1], [1, 2e5]] }\n[[steps]]\nhold_s = 1\n");
+    assert_eq!(e.key(), Some("speed_profile_rpm.points"), "{e}");
+}
+
+/// The continuous-operation scenarios of issue 12: thermal network (nothing scripted),
+/// real time, coolant recorded.
+const CONTINUOUS: &[&str] = &[
+    "thermal-id",
+    "drive-cycle-2k",
+    "drive-cycle-10k",
+    "standstill",
+    "steps-2k",
+    "steps-2k-400ms",
+    "second-motor",
+];
+
+#[test]
+fn continuous_scenarios_run_in_real_time_on_the_thermal_network() {
+    for name in CONTINUOUS {
+        let s = Scenario::builtin(name).unwrap();
+        let th = &s.thermal;
+        assert_eq!(th.time_scale, 1.0, "{name}");
+        assert!(
+            th.magnet_c.is_none() && th.winding_c.is_none(),
+            "{name}: computed, not scripted"
+        );
+        let m0 = th.initial_magnet_c.unwrap();
+        assert!((40.0..=90.0).contains(&m0), "{name}: magnet starts at {m0}");
+    }
+    let d2 = Scenario::builtin("drive-cycle-2k").unwrap();
+    let d10 = Scenario::builtin("drive-cycle-10k").unwrap();
+    assert_eq!(
+        (d2.sample_rate_hz(), d10.sample_rate_hz()),
+        (2000.0, 10_000.0)
+    );
+    assert_eq!(d2.expand_steps().len(), d10.expand_steps().len());
+    assert!(
+        d2.expand_steps()
+            .iter()
+            .zip(d10.expand_steps())
+            .all(|(a, b)| (a.id_a, a.iq_a, a.hold_s) == (b.id_a, b.iq_a, b.hold_s)),
+        "same cycle at both rates"
+    );
+    assert_eq!(d2.speed_profile_rpm, d10.speed_profile_rpm);
+    assert!(
+        (120.0..=180.0).contains(&d2.duration_s()),
+        "{}",
+        d2.duration_s()
+    );
+    let holds: Vec<f64> = d2.expand_steps().iter().map(|s| s.hold_s).collect();
+    assert!(holds.iter().all(|h| (0.1..=2.5).contains(h)), "{holds:?}");
+    assert!(
+        d2.expand_steps()
+            .iter()
+            .filter(|s| s.transition_s > 0.0)
+            .count()
+            > 20
+    );
+    assert!(
+        d2.expand_steps()
+            .iter()
+            .filter(|s| s.transition_s == 0.0)
+            .count()
+            > 20
+    );
+
+    let base = Scenario::builtin("second-motor").unwrap();
+    assert_ne!(base.motor, pmtemp_sim::MotorConfig::default());
+    for cal in [
+        "backemf",
+        "staircase-30",
+        "staircase-70",
+        "grid-30",
+        "grid-70",
+    ] {
+        let s = Scenario::builtin(&format!("second-motor-{cal}")).unwrap();
+        let orig = Scenario::builtin(cal).unwrap();
+        assert_eq!(s.motor, base.motor, "{cal}: the same second motor");
+        assert_eq!(s.steps, orig.steps, "{cal}: the same steps");
+        assert_eq!(s.thermal, orig.thermal, "{cal}: the same temperatures");
+    }
+}
+
+#[test]
+fn drive_cycle_and_standstill_do_what_their_docs_say() {
+    let run = |name: &str| Simulator::new(&Scenario::builtin(name).unwrap()).unwrap();
+    // Drive cycle: standstill, both directions of acceleration, regeneration; the
+    // magnet heats from its losses.
+    let (mut standstill_s, mut regen_s, mut max_rpm) = (0.0, 0.0, 0.0f64);
+    let (mut first, mut last) = (None, 0.0);
+    let mut accel = [false; 2];
+    let mut prev_rpm = 0.0;
+    for x in run("drive-cycle-2k") {
+        let t = x.truth;
+        let dt = 1.0 / 2000.0;
+        if t.speed_rpm == 0.0 {
+            standstill_s += dt;
+        }
+        if t.iq_ref_a < -50.0 && t.speed_rpm > 100.0 {
+            regen_s += dt;
+        }
+        let dn = t.speed_rpm - prev_rpm;
+        accel[usize::from(dn < 0.0)] |= dn.abs() > 0.05;
+        prev_rpm = t.speed_rpm;
+        max_rpm = max_rpm.max(t.speed_rpm);
+        first.get_or_insert(t.t_magnet_c);
+        last = t.t_magnet_c;
+    }
+    assert!(standstill_s > 15.0, "{standstill_s} s at standstill");
+    assert!(regen_s > 10.0, "{regen_s} s regenerating");
+    assert!(accel == [true, true] && max_rpm > 3000.0);
+    let first = first.unwrap();
+    eprintln!("drive-cycle-2k magnet {first:.1} -> {last:.1} degC");
+    assert!(last > first + 1.0 && last < 90.0, "{first} -> {last}");
+
+    // Standstill: 60 s at zero speed holding 150 A, a low-speed section at 100..300.
+    let (mut zero_holding_s, mut low_s, mut moving_s) = (0.0, 0.0, 0.0);
+    for x in run("standstill") {
+        let t = x.truth;
+        let dt = 1.0 / 2000.0;
+        if t.speed_rpm == 0.0 && (t.iq_ref_a - 150.0).abs() < 1e-9 {
+            zero_holding_s += dt;
+        }
+        if (100.0..=300.0).contains(&t.speed_rpm) {
+            low_s += dt;
+        }
+        if (1200.0..=1800.0).contains(&t.speed_rpm) {
+            moving_s += dt;
+        }
+    }
+    assert!((59.0..=60.5).contains(&zero_holding_s), "{zero_holding_s}");
+    assert!(low_s > 18.0, "{low_s}");
+    assert!(moving_s > 38.0, "{moving_s}");
+}
+
+#[test]
+fn thermal_id_moves_the_magnet_over_tens_of_kelvin() {
+    let s = Scenario::builtin("thermal-id").unwrap();
+    assert!((s.duration_s() - 2400.0).abs() < 1e-6);
+    let holds: Vec<f64> = s.expand_steps().iter().map(|st| st.hold_s).collect();
+    assert!(
+        holds.iter().all(|h| (20.0..=140.0).contains(h)),
+        "{holds:?}"
+    );
+    let steps = s.expand_steps();
+    assert!(steps.iter().any(|st| st.speed_rpm == 0.0));
+    assert!(steps.iter().any(|st| st.id_a < 0.0));
+    assert!(steps.iter().any(|st| st.iq_a < 0.0) && steps.iter().any(|st| st.iq_a > 0.0));
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    let (mut c_first, mut c_last) = (None, 0.0);
+    for x in Simulator::new(&s).unwrap().step_by(100) {
+        lo = lo.min(x.truth.t_magnet_c);
+        hi = hi.max(x.truth.t_magnet_c);
+        c_first.get_or_insert(x.truth.t_coolant_c);
+        c_last = x.truth.t_coolant_c;
+    }
+    eprintln!("thermal-id magnet {lo:.1}..{hi:.1} degC, coolant {c_first:?} -> {c_last:.1}");
+    assert!(hi - lo > 20.0, "{lo}..{hi}");
+    assert!(lo > 35.0 && hi < 95.0, "{lo}..{hi}");
+    assert!(c_last - c_first.unwrap() > 15.0);
 }
