@@ -38,6 +38,12 @@ pub struct Args {
     /// compared with their thermocouple, never calibrated from.
     #[arg(long, num_args = 1..)]
     pub holdout: Vec<PathBuf>,
+    /// Recordings with magnet, winding and coolant thermocouples (`t_magnet_c`,
+    /// `t_winding_c`, `t_coolant_c`) under varied load, tens of minutes long, at the
+    /// real thermal pace: the lumped thermal model the estimator fuses with is
+    /// identified from them and stored in the table file.
+    #[arg(long, num_args = 1..)]
+    pub thermal_data: Vec<PathBuf>,
     #[command(flatten)]
     pub input: InputArgs,
     /// Print the summary as JSON instead of text.
@@ -147,7 +153,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let detect_s = started.elapsed().as_secs_f64();
     let mut bars = StepBars::new(args.quiet);
-    let cal = calibration::calibrate(&motor, &segments, &mut bars)?;
+    let mut cal = calibration::calibrate(&motor, &segments, &mut bars)?;
+    if !args.thermal_data.is_empty() {
+        let thermal = identify_thermal(&args.thermal_data, &opts)?;
+        if !args.json {
+            print_thermal(&thermal);
+        }
+        cal.model.thermal = Some(thermal);
+    }
     cal.model
         .save(&args.out)
         .with_context(|| format!("writing the table file {}", args.out.display()))?;
@@ -185,6 +198,47 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// The thermal model from whole recordings (they are read into memory: at the thermal
+/// pace a few kHz for tens of minutes is some million rows).
+pub fn identify_thermal(
+    paths: &[PathBuf],
+    opts: &ReadOptions,
+) -> anyhow::Result<pmtemp_tables::thermal::ThermalModel> {
+    let mut recordings = Vec::new();
+    for path in paths {
+        recordings.push(crate::recording::read(path, opts)?);
+    }
+    let refs: Vec<_> = recordings.iter().collect();
+    pmtemp_tables::thermal::identify(&refs, &Default::default()).with_context(|| {
+        format!(
+            "identifying the thermal model from {}",
+            paths
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    })
+}
+
+fn print_thermal(t: &pmtemp_tables::thermal::ThermalModel) {
+    let runs = |v: &[(f64, f64)]| {
+        v.iter()
+            .map(|(h, e)| format!("{h:.0} s: {e:.2} °C"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    println!(
+        "thermal model from {} blocks of {} s: magnet free-run RMS {}; winding {}; prediction noise {:.2e} K²/s (magnet), {:.2e} K²/s (winding)",
+        t.fit.blocks,
+        t.fit.block_s,
+        runs(&t.fit.magnet_free_run_rms_c),
+        runs(&t.fit.winding_free_run_rms_c),
+        t.magnet_process_noise_k2_per_s,
+        t.winding_process_noise_k2_per_s
+    );
 }
 
 /// Calibration from files, for tests and scripts that want the result in memory.
