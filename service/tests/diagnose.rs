@@ -77,7 +77,7 @@ fn model() -> &'static CalibratedModel {
 }
 
 fn diagnose(model: &CalibratedModel, rec: &Recording, name: &str) -> Diagnosis {
-    let segs = detect(rec, model, &config());
+    let segs = detect(rec, model);
     let input = DiagnosisInput {
         name,
         recording: rec,
@@ -88,7 +88,7 @@ fn diagnose(model: &CalibratedModel, rec: &Recording, name: &str) -> Diagnosis {
 
 /// (RMS, max |e|) of the estimator with `model` over the steady samples of `rec`.
 fn held_out(model: &CalibratedModel, rec: &Recording) -> (f64, f64) {
-    let segs = detect(rec, model, &config());
+    let segs = detect(rec, model);
     let s = score(model, &setup(), rec, Path::new("held-out"), &segs)
         .unwrap()
         .unwrap();
@@ -314,4 +314,59 @@ fn the_command_adds_the_effect_and_a_second_run_adds_nothing() {
         std::fs::read(p("tables3.pmtt")).unwrap(),
         std::fs::read(p("tables2.pmtt")).unwrap()
     );
+}
+
+/// Issue 12: a 2 kHz recording with 0.5 s holds (and 0.4 s) is diagnosed on the same
+/// steady segments calibration would take from it; it used to be refused ("only 0
+/// usable steady segments") because diagnosis demanded the estimator's hold-off on top
+/// of calibration's settling time.
+#[test]
+#[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
+fn short_holds_at_2_khz_are_diagnosed_on_calibrations_segments() {
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/default-motor.toml"),
+    )
+    .unwrap();
+    let motor: calibration::options::MotorFile = toml::from_str(&text).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| -> PathBuf { dir.path().join(n) };
+    let s = |p: &PathBuf| p.display().to_string();
+    for (scenario, hold_s) in [("steps-2k", 0.5), ("steps-2k-400ms", 0.4)] {
+        let rec = sim(scenario, "");
+        let diag = detect(&rec, model());
+        let cal = pmtemp_tables::calibration::segments::detect_segments(
+            &rec,
+            motor.calibration.steady,
+            motor.pole_pairs,
+        );
+        assert_eq!(diag.segments, cal.segments, "{scenario}: one rule");
+        let steps = Scenario::builtin(scenario).unwrap().expand_steps().len();
+        println!(
+            "{scenario}: {} steady segments of {steps} steps ({hold_s} s holds)",
+            diag.segments.len()
+        );
+        assert!(
+            diag.segments.len() * 10 >= steps * 9,
+            "{scenario}: {} segments of {steps} holds",
+            diag.segments.len()
+        );
+        // The real command accepts it (it may or may not find an effect).
+        pmtemp_service::recording::write(&p("rec.pmrec"), &rec).unwrap();
+        let (ok, stdout, stderr) = run(&[
+            "diagnose",
+            "--tables",
+            "builtin",
+            "--data",
+            &s(&p("rec.pmrec")),
+            "--out",
+            &s(&p("out.pmtt")),
+            "--json",
+            "--quiet",
+        ]);
+        assert!(ok, "{scenario}: {stderr}");
+        let j: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+        let used = j["segments"]["used"].as_u64().unwrap();
+        println!("{scenario}: pmtemp diagnose used {used} segments");
+        assert!(used >= 20, "{scenario}: {stdout}");
+    }
 }

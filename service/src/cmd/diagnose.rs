@@ -24,7 +24,7 @@ use pmtemp_tables::diagnosis::{
 };
 use pmtemp_tables::extension::Multiplier;
 use pmtemp_tables::recording::Recording;
-use pmtemp_tables::{CalibratedModel, CreationInfo, Estimator, EstimatorConfig};
+use pmtemp_tables::{CalibratedModel, CreationInfo, Estimator};
 
 use super::common_input::{self, InputArgs, StepBars};
 use super::estimate::{self, EstimatorSetup};
@@ -89,11 +89,11 @@ pub fn resolve_options(overrides: &[String]) -> anyhow::Result<DiagnosisOptions>
         .with_context(|| format!("--option {}: wrong type of value", overrides.join(" ")))
 }
 
-/// Segments as `pmtemp estimate` scores them, for every recording.
-pub fn detect(rec: &Recording, model: &CalibratedModel, config: &EstimatorConfig) -> SegmentReport {
+/// Segments as `pmtemp calibrate` and `pmtemp estimate` find them, for every recording.
+pub fn detect(rec: &Recording, model: &CalibratedModel) -> SegmentReport {
     segments::detect_segments(
         rec,
-        estimate::scoring_steady_options(config),
+        estimate::scoring_steady_options(super::calibrate::median_interval_s(&rec.t_s)),
         model.parameters.sets[3][0].pole_pairs,
     )
 }
@@ -137,12 +137,13 @@ fn estimate_and_score(
     let mut est = Estimator::with_aux_channels(model.clone(), setup.config.clone(), &aux)
         .with_context(|| format!("estimator with {}", setup.source))?;
     let estimates = evaluate::run_estimator(&mut est, rec, &map);
-    let stats = evaluate::error_stats(
+    let stats = evaluate::error_stats_after(
         rec,
         &estimates,
         segments,
         model.parameters.sets[3][0].pole_pairs,
         model.parameters.region_boundary_a,
+        evaluate::scoring_holdoff_s(&setup.config),
     );
     Ok((estimates, stats))
 }
@@ -172,7 +173,7 @@ fn holdout_run(
             path.display()
         );
     }
-    let segs = detect(&rec, before_model, &setup.config);
+    let segs = detect(&rec, before_model);
     let mut traces = Vec::new();
     let mut stats = Vec::new();
     for model in [before_model, after_model] {
@@ -219,7 +220,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         if rec.is_empty() {
             bail!("{}: the recording has no rows", path.display());
         }
-        let segs = detect(&rec, &model, &setup.config);
+        let segs = detect(&rec, &model);
         recs.push((path.display().to_string(), rec, segs));
     }
     let inputs: Vec<DiagnosisInput> = recs

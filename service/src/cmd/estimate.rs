@@ -2,9 +2,9 @@
 //! over a recording, sample by sample in recording order, one output row per input row.
 //!
 //! With the magnet thermocouple in the input, the error is scored over the valid
-//! samples of steady segments (the same detection calibration uses, with the transient
-//! trim at least the estimator's own hold-off), per speed and per current region, with
-//! coverage = valid steady samples / steady samples.
+//! samples of steady segments (the same detection calibration and diagnosis use; rows
+//! within the estimator's own hold-off after a step are not scored), per speed and per
+//! current region, with coverage = valid steady samples / steady samples.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -151,34 +151,12 @@ pub fn aux_map(
     Ok(map)
 }
 
-/// Steady-segment options for scoring: the calibration defaults, with the transient
-/// trim at least the estimator's hold-off plus its slew filter and a margin, so that a
-/// step's hold-off is not scored as missing coverage of a steady state.
-pub fn scoring_steady_options(config: &EstimatorConfig) -> SteadyOptions {
-    scoring_steady_options_at(config, 0.0)
-}
-
-/// [`scoring_steady_options`] with block and gap lengths stretched for logs sampled
-/// every `sample_interval_s` (a 2 Hz data logger has no 20 ms blocks).
-pub fn scoring_steady_options_at(
-    config: &EstimatorConfig,
-    sample_interval_s: f64,
-) -> SteadyOptions {
-    let d = SteadyOptions::default();
-    let trim = config.transient_holdoff_s + 5.0 * config.slew_filter_time_constant_s + 0.05;
-    let dt = if sample_interval_s.is_finite() {
-        sample_interval_s.max(0.0)
-    } else {
-        0.0
-    };
-    SteadyOptions {
-        settle_s: d.settle_s.max(trim),
-        min_steady_s: d.min_steady_s.max(0.2).max(2.0 * dt),
-        block_s: d.block_s.max(dt),
-        gap_s: d.gap_s.max(3.0 * dt),
-        max_segment_s: d.max_segment_s.max(4.0 * dt),
-        ..d
-    }
+/// Steady-segment options for scoring: exactly calibration's detection (the
+/// `[calibration.steady]` defaults), so that `calibrate`, `diagnose` and `estimate` find
+/// the same segments; the estimator's own hold-off after a step is skipped by the
+/// scoring ([`evaluate::scoring_holdoff_s`]), not by demanding longer holds.
+pub fn scoring_steady_options(sample_interval_s: f64) -> SteadyOptions {
+    SteadyOptions::default().for_sample_interval(sample_interval_s)
 }
 
 /// A finished offline run.
@@ -206,10 +184,17 @@ pub fn run_over(
     let pole_pairs = model.parameters.sets[3][0].pole_pairs;
     let segments = segments::detect_segments(
         rec,
-        scoring_steady_options_at(&setup.config, super::calibrate::median_interval_s(&rec.t_s)),
+        scoring_steady_options(super::calibrate::median_interval_s(&rec.t_s)),
         pole_pairs,
     );
-    let stats = evaluate::error_stats(rec, &estimates, &segments, pole_pairs, region_boundary_a);
+    let stats = evaluate::error_stats_after(
+        rec,
+        &estimates,
+        &segments,
+        pole_pairs,
+        region_boundary_a,
+        evaluate::scoring_holdoff_s(&setup.config),
+    );
     Ok(EstimateRun {
         estimates,
         segments,

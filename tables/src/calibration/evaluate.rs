@@ -7,7 +7,7 @@
 //! stays silent does not score well by saying nothing.
 
 use super::segments::SegmentReport;
-use crate::estimator::Estimator;
+use crate::estimator::{Estimator, EstimatorConfig};
 use crate::params::CurrentRegion;
 use crate::recording::Recording;
 use pmtemp_shared::{AUX_CHANNELS, TemperatureEstimate};
@@ -107,6 +107,35 @@ pub fn error_stats(
     pole_pairs: u32,
     region_boundary_a: f64,
 ) -> Option<ErrorStats> {
+    error_stats_after(
+        recording,
+        estimates,
+        segments,
+        pole_pairs,
+        region_boundary_a,
+        0.0,
+    )
+}
+
+/// How long after a step the estimator is still in its own transient (hold-off after
+/// the last excessive slew, plus the slew detector's smoothing and a margin), s. Rows
+/// of a segment earlier than this after its run's start are not scored, so the
+/// estimator's designed hold-off is not counted as missing coverage.
+pub fn scoring_holdoff_s(config: &EstimatorConfig) -> f64 {
+    config.transient_holdoff_s + 5.0 * config.slew_filter_time_constant_s + 0.05
+}
+
+/// [`error_stats`], skipping the rows of each segment within `holdoff_s` of the start
+/// of its steady run ([`Segment::t_run_start_s`](super::segments::Segment)); see
+/// [`scoring_holdoff_s`].
+pub fn error_stats_after(
+    recording: &Recording,
+    estimates: &[TemperatureEstimate],
+    segments: &SegmentReport,
+    pole_pairs: u32,
+    region_boundary_a: f64,
+    holdoff_s: f64,
+) -> Option<ErrorStats> {
     let t_magnet = recording.t_magnet_c.as_ref()?;
     let rpm_per_rad_s = 60.0 / (std::f64::consts::TAU * pole_pairs.max(1) as f64);
     let i_omega = segments.channel_index(crate::recording::names::OMEGA_E_RAD_S);
@@ -142,7 +171,11 @@ pub fn error_stats(
                 speeds.len() - 1
             }
         };
+        let t_scored_s = s.t_run_start_s + holdoff_s;
         for row in s.first_row..s.end_row.min(estimates.len()).min(t_magnet.len()) {
+            if recording.t_s[row] < t_scored_s {
+                continue;
+            }
             let e = &estimates[row];
             let error = (e.is_valid() && t_magnet[row].is_finite())
                 .then(|| e.t_magnet_filtered_c - t_magnet[row]);

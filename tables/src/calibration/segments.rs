@@ -69,6 +69,30 @@ pub struct SteadyOptionError {
 }
 
 impl SteadyOptions {
+    /// The one detection rule of `calibrate`, `diagnose` and `estimate`: these options
+    /// for a recording sampled every `sample_interval_s`. Blocks, gaps and the shortest
+    /// and longest segment are stretched to a few samples when the log is slow (a 2 Hz
+    /// logger has no 20 ms blocks); for bench rates (kHz) nothing changes.
+    ///
+    /// The trims stay physical (`settle_s`: current loop and ΔVq after a step). The
+    /// estimator's own hold-off after a step is not a property of the data: scoring
+    /// skips it inside the segments ([`super::evaluate::error_stats_after`]) instead of
+    /// demanding longer holds, which is why a 0.4 s hold that calibrates also diagnoses.
+    pub fn for_sample_interval(self, sample_interval_s: f64) -> SteadyOptions {
+        let dt = if sample_interval_s.is_finite() {
+            sample_interval_s.max(0.0)
+        } else {
+            0.0
+        };
+        SteadyOptions {
+            block_s: self.block_s.max(dt),
+            gap_s: self.gap_s.max(3.0 * dt),
+            min_steady_s: self.min_steady_s.max(2.0 * dt),
+            max_segment_s: self.max_segment_s.max(4.0 * dt),
+            ..self
+        }
+    }
+
     pub fn validate(&self) -> Result<(), SteadyOptionError> {
         let positive = [
             ("block_s", self.block_s),
@@ -152,6 +176,10 @@ pub struct Segment {
     pub end_row: usize,
     pub t_start_s: f64,
     pub t_end_s: f64,
+    /// Start of the steady run the segment was cut from, before the `settle_s` trim, s:
+    /// where the step before it ended. Pieces of one long run share it, so scoring can
+    /// tell a segment right after a step from the continuation of a long hold.
+    pub t_run_start_s: f64,
     /// Mean of each channel, in the order of [`SegmentReport::channel_names`].
     pub means: Vec<f64>,
     /// Range of the magnet thermocouple within the segment (NaN when absent).
@@ -521,6 +549,7 @@ impl SegmentDetector {
                 end_row: last.last_row + 1,
                 t_start_s: first.t_first_s,
                 t_end_s: last.t_last_s,
+                t_run_start_s: t0,
                 means: sums.iter().map(|s| s / count as f64).collect(),
                 t_magnet_min_c: if self.t_magnet.is_some() {
                     tmin

@@ -52,7 +52,7 @@
 pub mod candidates;
 pub mod fit;
 
-use crate::calibration::evaluate::{error_stats, run_estimator};
+use crate::calibration::evaluate::{error_stats_after, run_estimator, scoring_holdoff_s};
 use crate::calibration::references::OPERATING_POINT_CHANNELS as NOT_CANDIDATES;
 pub use crate::calibration::references::calibration_references;
 use crate::calibration::segments::{Segment, SegmentReport};
@@ -1178,6 +1178,7 @@ pub fn diagnose(
     );
     let pole_pairs = model.parameters.sets[3][0].pole_pairs;
     let boundary = model.parameters.region_boundary_a;
+    let holdoff_s = scoring_holdoff_s(config);
     let mut before = ErrorAcc::default();
     for input in inputs {
         let mut est = base.full.clone();
@@ -1187,12 +1188,13 @@ pub fn diagnose(
             input.recording,
             &aux_map(input.recording, &base.aux),
         );
-        if let Some(s) = error_stats(
+        if let Some(s) = error_stats_after(
             input.recording,
             &estimates,
             input.segments,
             pole_pairs,
             boundary,
+            holdoff_s,
         ) {
             before.add(&s.all);
         }
@@ -1250,9 +1252,14 @@ pub fn diagnose(
                         .collect(),
                     ..input.segments.clone()
                 };
-                if let Some(s) =
-                    error_stats(input.recording, &estimates, &held_out, pole_pairs, boundary)
-                {
+                if let Some(s) = error_stats_after(
+                    input.recording,
+                    &estimates,
+                    &held_out,
+                    pole_pairs,
+                    boundary,
+                    holdoff_s,
+                ) {
                     after.add(&s.all);
                 }
                 progress.advance(1);
