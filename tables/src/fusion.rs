@@ -30,6 +30,8 @@ use nalgebra::{Matrix3, Vector3};
 pub const MAX_PREDICT_STEP_S: f64 = 1.0;
 /// Averaging time of the adaptive process noise, s.
 pub const ADAPT_TIME_S: f64 = 2.0;
+/// Innovations beyond this many sigmas count as this many in the adaptation.
+const ADAPT_CLIP_SIGMAS: f64 = 3.0;
 
 /// Process noise densities.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -179,9 +181,13 @@ impl FusionFilter {
         if !(s > 0.0) || !innovation.is_finite() {
             return innovation;
         }
-        // Covariance matching: innovation energy P and R do not explain.
+        // Covariance matching: innovation energy P and R do not explain. Clipped at
+        // three sigma, so a burst of bad measurements (the last blocks before the speed
+        // falls below the minimum) is not booked as model error that the prediction
+        // would then carry for minutes.
         if interval_s > 0.0 {
-            let excess = (innovation * innovation - s).max(0.0);
+            let clipped = innovation.abs().min(ADAPT_CLIP_SIGMAS * s.sqrt());
+            let excess = (clipped * clipped - s).max(0.0);
             let gain = (interval_s / ADAPT_TIME_S).min(1.0);
             self.adaptive_k2_per_s += gain * (excess / interval_s - self.adaptive_k2_per_s);
         }
