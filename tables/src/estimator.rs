@@ -155,6 +155,9 @@ pub struct EstimatorConfig {
     /// Random-walk noise of the magnet heating rate the filter learns, K²/s³
     /// (default 1e-4).
     pub heating_rate_noise_k2_per_s3: f64,
+    /// Correlation time of the learnt heating rate, s (default 30 s): a rate learnt
+    /// before a standstill decays instead of being extrapolated for minutes.
+    pub heating_rate_correlation_s: f64,
     /// Variance of the winding temperature sensor, K² (default 1).
     pub winding_sensor_var_k2: f64,
     /// After a gap longer than this the fusion filter restarts instead of predicting
@@ -210,6 +213,7 @@ impl Default for EstimatorConfig {
             max_valid_uncertainty_c: 5.0,
             prediction_noise_k2_per_s: 0.05,
             heating_rate_noise_k2_per_s3: 1e-4,
+            heating_rate_correlation_s: 30.0,
             winding_sensor_var_k2: 1.0,
             max_prediction_gap_s: 600.0,
             filter_time_constant_s: 0.3,
@@ -268,6 +272,10 @@ impl EstimatorConfig {
             ("max_valid_uncertainty_c", self.max_valid_uncertainty_c),
             ("winding_sensor_var_k2", self.winding_sensor_var_k2),
             ("max_prediction_gap_s", self.max_prediction_gap_s),
+            (
+                "heating_rate_correlation_s",
+                self.heating_rate_correlation_s,
+            ),
         ];
         for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {
@@ -530,6 +538,10 @@ pub struct Estimator {
     extension: ResolvedExtension,
     fusion_interval_ns: u64,
     max_prediction_gap_ns: u64,
+    /// Per table: mean winding temperature of its calibration data (NaN: unknown, or
+    /// the model's extension already describes Ra(T)). A winding away from it moves Ra
+    /// by 0.393 %/K, which the uncertainty must carry.
+    winding_reference_c: [f64; MAX_TABLES],
     state: State,
     fusion: Fusion,
 }
@@ -579,14 +591,27 @@ impl Estimator {
                 magnet_k2_per_s: t.magnet_process_noise_k2_per_s,
                 winding_k2_per_s: t.winding_process_noise_k2_per_s,
                 rate_k2_per_s3: config.heating_rate_noise_k2_per_s3,
+                rate_correlation_s: config.heating_rate_correlation_s,
             },
             None => ProcessNoise {
                 magnet_k2_per_s: config.prediction_noise_k2_per_s,
                 winding_k2_per_s: config.prediction_noise_k2_per_s,
                 rate_k2_per_s3: config.heating_rate_noise_k2_per_s3,
+                rate_correlation_s: config.heating_rate_correlation_s,
             },
         };
         let filter = FusionFilter::new(model.thermal.as_ref().map(|t| t.dynamics), noise);
+        let mut winding_reference_c = [f64::NAN; MAX_TABLES];
+        if !model.extension.effects().contains(&"ra_winding")
+            && let Some(r) = model
+                .channel_references
+                .iter()
+                .find(|r| r.channel == crate::recording::names::T_WINDING_C)
+        {
+            for (slot, &v) in winding_reference_c.iter_mut().zip(&r.per_table) {
+                *slot = v;
+            }
+        }
         Ok(Self {
             table_count,
             calibration_temps_c,
@@ -601,6 +626,7 @@ impl Estimator {
             max_gap_ns: (config.max_sample_gap_s * 1e9) as u64,
             fusion_interval_ns: (config.fusion_interval_s * 1e9) as u64,
             max_prediction_gap_ns: (config.max_prediction_gap_s * 1e9) as u64,
+            winding_reference_c,
             extension,
             model,
             config,
@@ -884,9 +910,19 @@ impl Estimator {
         out.t_magnet_raw_c = raw_c;
         st.table_in_use = table_in_use as u8;
         st.parameter_set = set_index;
+        let mut sigma_pct = self.sigma_pct[set];
+        let winding_reference_c = self.winding_reference_c[table_in_use % MAX_TABLES];
+        if sample.has(channel::WINDING) && winding_reference_c.is_finite() {
+            let ra_shift_pct = 100.0
+                * crate::thermal::COPPER_ALPHA_PER_K
+                * (sample.t_winding_c - winding_reference_c).abs();
+            if ra_shift_pct.is_finite() {
+                sigma_pct.ra_pct = sigma_pct.ra_pct.hypot(ra_shift_pct);
+            }
+        }
         let uncertainty_c =
             sensitivity_with_inverses(p, inv_flux_beta, inv_omega, id_a, iq_a, raw_c)
-                .combine(sigma_dvq_v, &self.sigma_pct[set]);
+                .combine(sigma_dvq_v, &sigma_pct);
         if raw_c.is_nan() {
             result.flags = flag_bits | flags::BAD_INPUT;
             return result;
@@ -1035,21 +1071,24 @@ impl Estimator {
                     v
                 };
             }
+            // The voltage model's systematic error at this operating point is part of
+            // the measurement's variance: where it is large (low speed, far from the
+            // calibration conditions) the thermal model keeps the estimate.
             let r = sample_var
                 .max(if fu.block_var_k2.is_finite() {
                     fu.block_var_k2
                 } else {
                     sample_var
                 })
-                .max(MIN_BLOCK_VAR_K2);
+                .max(MIN_BLOCK_VAR_K2)
+                + block_sigma * block_sigma;
             if fu.filter.is_ready() {
                 let dt_s = ts.saturating_sub(fu.filter_time_ns) as f64 * 1e-9;
                 fu.filter.predict(dt_s, &inputs);
                 if let Some(w) = winding {
                     fu.filter.update_winding(w, cfg.winding_sensor_var_k2);
                 }
-                let interval_s = ts.saturating_sub(fu.last_measurement_ns) as f64 * 1e-9;
-                fu.filter.update_magnet(mean_c, r, interval_s);
+                fu.filter.update_magnet(mean_c, r);
             } else {
                 fu.filter.start(mean_c, r, winding);
             }

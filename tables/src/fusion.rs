@@ -5,17 +5,19 @@
 //! disturbance d (K/s) on the magnet node: dTm/dt = model + d. d is what the thermal
 //! network does not know (a loss law that is off, a cooling path that changed); while
 //! the voltage model measures, the filter learns it, so a prediction after the
-//! measurements stop continues at the rate the magnet really had.
+//! measurements stop continues at the rate the magnet really had. d is first-order
+//! Gauss-Markov (correlation time `rate_correlation_s`): a rate learnt from slightly
+//! biased measurements is not extrapolated over a long standstill.
 //!
 //! * **Predict** over dt with the block's mean operating point and coolant: Euler
 //!   steps of at most [`MAX_PREDICT_STEP_S`], P ← F P Fᵀ + Q dt.
 //! * **Update** with a voltage-model measurement of Tm (a block mean of eq. 3) of
 //!   variance R, and with the winding sensor when the drive has one.
-//! * **Model mismatch.** The process noise of the magnet node is the thermal model's
-//!   own (from the free-run errors of its identification) plus an adaptive part from
-//!   covariance matching: innovation energy beyond what P and R explain is booked as
-//!   process noise, averaged over [`ADAPT_TIME_S`]. A model that is wrong for this
-//!   motor then widens its own error bar instead of pulling the estimate away.
+//! * **Model mismatch** is carried by d and by the process noise the identification
+//!   measured. (Covariance matching was tried and dropped: it booked the voltage
+//!   model's systematic jumps between operating points as thermal-model error, and a
+//!   standstill after them then had an error bar of 13 °C around an estimate within
+//!   2 °C of the truth.)
 //!
 //! Without a thermal model the same filter runs with zero dynamics: the magnet
 //! temperature is a random walk plus the learnt rate, with the configured noise.
@@ -28,10 +30,6 @@ use nalgebra::{Matrix3, Vector3};
 /// Longest Euler step of a prediction, s (the fastest node's time constant is
 /// minutes; a gap of an hour is then 3600 cheap steps).
 pub const MAX_PREDICT_STEP_S: f64 = 1.0;
-/// Averaging time of the adaptive process noise, s.
-pub const ADAPT_TIME_S: f64 = 2.0;
-/// Innovations beyond this many sigmas count as this many in the adaptation.
-const ADAPT_CLIP_SIGMAS: f64 = 3.0;
 
 /// Process noise densities.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -42,6 +40,8 @@ pub struct ProcessNoise {
     pub winding_k2_per_s: f64,
     /// Heating-rate disturbance, K²/s³.
     pub rate_k2_per_s3: f64,
+    /// Correlation time of the heating-rate disturbance, s (first-order Gauss-Markov).
+    pub rate_correlation_s: f64,
 }
 
 /// The operating point over a prediction interval.
@@ -63,8 +63,6 @@ pub struct FusionFilter {
     x: Vector3<f64>,
     p: Matrix3<f64>,
     ready: bool,
-    /// Adaptive magnet process noise, K²/s.
-    adaptive_k2_per_s: f64,
 }
 
 /// Prior standard deviation of the heating-rate disturbance, K/s.
@@ -78,7 +76,6 @@ impl FusionFilter {
             x: Vector3::zeros(),
             p: Matrix3::zeros(),
             ready: false,
-            adaptive_k2_per_s: 0.0,
         }
     }
 
@@ -108,7 +105,6 @@ impl FusionFilter {
             tw_var,
             RATE_PRIOR_K_PER_S * RATE_PRIOR_K_PER_S,
         ));
-        self.adaptive_k2_per_s = 0.0;
         self.ready = true;
     }
 
@@ -130,7 +126,7 @@ impl FusionFilter {
         if !self.ready || !(dt_s > 0.0) {
             return;
         }
-        let q_magnet = self.noise.magnet_k2_per_s + self.adaptive_k2_per_s;
+        let q_magnet = self.noise.magnet_k2_per_s;
         let q = Matrix3::from_diagonal(&Vector3::new(
             q_magnet,
             self.noise.winding_k2_per_s,
@@ -146,6 +142,8 @@ impl FusionFilter {
             let (tm, tw, d) = (self.x[0], self.x[1], self.x[2]);
             let mut a = Matrix3::zeros();
             a[(0, 2)] = 1.0;
+            let rate_decay_per_s = 1.0 / self.noise.rate_correlation_s;
+            a[(2, 2)] = -rate_decay_per_s;
             let (rate_m, rate_w) = match &self.dynamics {
                 Some(dy) => {
                     let tc = if inputs.coolant_c.is_finite() {
@@ -167,31 +165,20 @@ impl FusionFilter {
             };
             self.x[0] = tm + h * (rate_m + d);
             self.x[1] = tw + h * rate_w;
+            self.x[2] = d * (1.0 - h * rate_decay_per_s).max(0.0);
             let f = Matrix3::identity() + a * h;
             self.p = f * self.p * f.transpose() + q * h;
         }
     }
 
-    /// Measurement of the magnet temperature with variance `r_k2`; `interval_s` is the
-    /// time since the previous measurement (for the adaptive process noise). Returns
-    /// the innovation.
-    pub fn update_magnet(&mut self, z_c: f64, r_k2: f64, interval_s: f64) -> f64 {
+    /// Measurement of the magnet temperature with variance `r_k2`; returns the
+    /// innovation.
+    pub fn update_magnet(&mut self, z_c: f64, r_k2: f64) -> f64 {
         let innovation = z_c - self.x[0];
         let s = self.p[(0, 0)] + r_k2;
-        if !(s > 0.0) || !innovation.is_finite() {
-            return innovation;
+        if s > 0.0 && innovation.is_finite() {
+            self.scalar_update(0, innovation, s);
         }
-        // Covariance matching: innovation energy P and R do not explain. Clipped at
-        // three sigma, so a burst of bad measurements (the last blocks before the speed
-        // falls below the minimum) is not booked as model error that the prediction
-        // would then carry for minutes.
-        if interval_s > 0.0 {
-            let clipped = innovation.abs().min(ADAPT_CLIP_SIGMAS * s.sqrt());
-            let excess = (clipped * clipped - s).max(0.0);
-            let gain = (interval_s / ADAPT_TIME_S).min(1.0);
-            self.adaptive_k2_per_s += gain * (excess / interval_s - self.adaptive_k2_per_s);
-        }
-        self.scalar_update(0, innovation, s);
         innovation
     }
 
