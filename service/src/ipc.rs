@@ -273,13 +273,72 @@ fn open_hint(name: &str) -> String {
     )
 }
 
+/// The sample publisher of a drive. The samples service allows one publisher
+/// (`qos::SAMPLE_MAX_PUBLISHERS`); when it is taken, the error names the node holding it.
 pub fn sample_publisher(
     factory: &PubSubFactory<Svc, InverterSample, ()>,
 ) -> Result<SamplePublisher> {
-    factory
-        .publisher_builder()
-        .create()
-        .context("cannot create the sample publisher (is another producer running for this drive?)")
+    use iceoryx2::port::publisher::PublisherCreateError;
+    match factory.publisher_builder().create() {
+        Ok(p) => Ok(p),
+        Err(PublisherCreateError::ExceedsMaxSupportedPublishers) => {
+            let holders = publisher_nodes(factory);
+            anyhow::bail!(
+                "another producer already publishes on `{}`: {}; only one producer per \
+                 drive may run, a second one's samples would mix with the first one's. Stop \
+                 that process first, or give this producer another --drive (and the daemon \
+                 a matching [[drives]] entry)",
+                factory.name().as_str(),
+                if holders.is_empty() {
+                    "its node is not listed any more (retry)".to_string()
+                } else {
+                    holders.join(", ")
+                }
+            )
+        }
+        Err(e) => Err(anyhow::Error::new(e).context(format!(
+            "cannot create the sample publisher on `{}`",
+            factory.name().as_str()
+        ))),
+    }
+}
+
+/// The nodes holding a publisher on `factory`'s service, described by [`describe_node`].
+pub fn publisher_nodes<T: std::fmt::Debug + ZeroCopySend>(
+    factory: &PubSubFactory<Svc, T, ()>,
+) -> Vec<String> {
+    let mut ids = Vec::new();
+    factory.dynamic_config().list_publishers(|d| {
+        ids.push(d.node_id);
+        CallbackProgression::Continue
+    });
+    ids.iter().map(describe_node).collect()
+}
+
+/// `` `name` pid N `` for a node, from iceoryx2's node list (the pid is part of the node
+/// id, so it is known even for a node that is not listed), with its state unless alive.
+pub fn describe_node(id: &iceoryx2::identifiers::UniqueNodeId) -> String {
+    let pid = id
+        .pid::<Svc>()
+        .map_or_else(|_| "?".to_string(), |p| p.value().to_string());
+    let mut found: Option<String> = None;
+    let _ = Node::<Svc>::list(Config::global_config(), |state| {
+        if state.node_id() != id {
+            return CallbackProgression::Continue;
+        }
+        let name = |d: &Option<iceoryx2::node::NodeDetails>| {
+            d.as_ref()
+                .map_or_else(|| "?".to_string(), |d| d.name().as_str().to_string())
+        };
+        found = Some(match &state {
+            NodeState::Alive(v) => format!("`{}` pid {pid}", name(v.details())),
+            NodeState::Dead(v) => format!("`{}` pid {pid} (dead)", name(v.details())),
+            NodeState::Inaccessible(_) => format!("pid {pid} (node not accessible)"),
+            NodeState::Undefined(_) => format!("pid {pid} (node state unknown)"),
+        });
+        CallbackProgression::Stop
+    });
+    found.unwrap_or_else(|| format!("pid {pid}"))
 }
 
 pub fn sample_subscriber(

@@ -217,6 +217,11 @@ pub enum DriveState {
     Running = 1,
     /// No sample within the staleness timeout.
     Stale = 2,
+    /// Samples of more than one producer interleave on this drive's sample service: the
+    /// stream is a mix of two drives' data, so nothing is estimated from it (estimates
+    /// hold the last value, flagged `OUT_OF_ORDER`, never `VALID`) and `last_error` names
+    /// the producers. Ends once one producer alone has published for a staleness timeout.
+    Fault = 3,
 }
 
 /// Length of [`DriveStatus::last_error`], in bytes (UTF-8, NUL padded).
@@ -291,6 +296,7 @@ impl DriveStatus {
         match self.state {
             1 => DriveState::Running,
             2 => DriveState::Stale,
+            3 => DriveState::Fault,
             _ => DriveState::Waiting,
         }
     }
@@ -367,8 +373,12 @@ impl ServiceNames {
 /// because iceoryx2 refuses to open a service whose settings do not match its creator's.
 /// Daemon, producer, client and tools all read them from here.
 pub mod qos {
-    /// Samples: one producer per drive, the daemon and a few observers.
-    pub const SAMPLE_MAX_PUBLISHERS: usize = 2;
+    /// Samples: one producer per drive, the daemon and a few observers. One publisher
+    /// only, so that iceoryx2 itself refuses a second producer on the same drive (its
+    /// samples would interleave with the first one's: two motors' data in one estimate);
+    /// the daemon still detects interleaved publishers on a service someone else created
+    /// with more.
+    pub const SAMPLE_MAX_PUBLISHERS: usize = 1;
     pub const SAMPLE_MAX_SUBSCRIBERS: usize = 8;
     /// Samples the daemon may fall behind by before the producer's oldest one is
     /// overwritten (counted as lost): 410 ms at 20 kHz, because a shared 2-core virtual

@@ -184,6 +184,7 @@ fn state_name(s: &DriveStatus) -> &'static str {
         DriveState::Waiting => "Waiting",
         DriveState::Running => "Running",
         DriveState::Stale => "Stale",
+        DriveState::Fault => "Fault",
     }
 }
 

@@ -24,6 +24,19 @@
 //! - With decimation N, the estimates of samples whose sequence is a multiple of N are
 //!   published (so a restarted stream, which begins at 0, keeps the same phase); the
 //!   estimator still runs on every sample.
+//! - Every sample comes with the identity of the producer that published it (the iceoryx2
+//!   publisher id; [`ProducerId::UNKNOWN`] where the transport has none). A new identity
+//!   after the current one is a producer restart (or a replacement): the estimator is
+//!   reset and sequence tracking starts again with the new stream, whatever its first
+//!   sequence number. A sample of the identity that was replaced, after the new one has
+//!   started, means two producers publish at once on one drive: their samples interleave,
+//!   and an estimate would mix two drives' data. The drive goes to `Fault`: nothing is
+//!   estimated, every estimate holds the last value flagged `OUT_OF_ORDER` and never
+//!   `VALID`, and `last_error` names both producers. The fault ends when one producer
+//!   alone has published for a staleness timeout; the estimator is reset and estimates
+//!   come from that producer's samples only. (iceoryx2 already refuses a second sample
+//!   publisher, `qos::SAMPLE_MAX_PUBLISHERS`; this catches a samples service that was
+//!   created by someone else with more publishers allowed.)
 
 use pmtemp_shared::{DriveState, DriveStatus, InverterSample, TemperatureEstimate, flags};
 
@@ -47,6 +60,21 @@ impl SampleEstimator for pmtemp_tables::Estimator {
     }
 }
 
+/// Who published a sample: the iceoryx2 publisher id (unique on this machine, new for
+/// every producer process and every restart).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct ProducerId(pub u128);
+
+impl ProducerId {
+    /// A transport that carries no publisher identity (uds); every sample is taken to come
+    /// from the same producer.
+    pub const UNKNOWN: ProducerId = ProducerId(0);
+}
+
+/// Producers named for logs and status, newest last; a handful is plenty (a restart adds
+/// one, a conflict two).
+const PRODUCER_NAMES_KEPT: usize = 4;
+
 /// Timing settings of one drive.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct DriveSettings {
@@ -68,6 +96,8 @@ pub struct Counters {
     pub estimates_out: u64,
     pub stale_events: u64,
     pub streams: u64,
+    /// Times the drive went to `Fault` because two producers' samples interleaved.
+    pub producer_conflicts: u64,
 }
 
 #[derive(Debug)]
@@ -92,6 +122,15 @@ pub struct DrivePipeline<E> {
     gap_events: u64,
     last_error: String,
     table_label: String,
+    /// Whose stream is estimated.
+    producer: Option<ProducerId>,
+    /// The producer `producer` replaced; its samples afterwards are a conflict.
+    replaced_producer: Option<ProducerId>,
+    /// In `Fault`: when the publishing producer last changed (daemon clock).
+    last_producer_switch_ns: u64,
+    producer_names: Vec<(ProducerId, String)>,
+    /// What `last_error` says while in `Fault` (a reload's error text must not hide it).
+    fault_text: String,
 }
 
 impl<E: SampleEstimator> DrivePipeline<E> {
@@ -116,7 +155,106 @@ impl<E: SampleEstimator> DrivePipeline<E> {
             gap_events: 0,
             last_error: String::new(),
             table_label: String::new(),
+            producer: None,
+            replaced_producer: None,
+            last_producer_switch_ns: 0,
+            producer_names: Vec::new(),
+            fault_text: String::new(),
         }
+    }
+
+    /// Whether `id` has a name already (see [`Self::name_producer`]); the runtime looks
+    /// a name up only for identities it has not named yet.
+    pub fn knows_producer(&self, id: ProducerId) -> bool {
+        self.producer_names.iter().any(|(p, _)| *p == id)
+    }
+
+    /// Names a producer for logs and status (`pmtemp-produce-0 pid 1234`).
+    pub fn name_producer(&mut self, id: ProducerId, name: impl Into<String>) {
+        if self.knows_producer(id) {
+            return;
+        }
+        if self.producer_names.len() == PRODUCER_NAMES_KEPT {
+            self.producer_names.remove(0);
+        }
+        self.producer_names.push((id, name.into()));
+    }
+
+    fn producer_name(&self, id: ProducerId) -> String {
+        self.producer_names
+            .iter()
+            .find(|(p, _)| *p == id)
+            .map_or_else(|| format!("publisher {:x}", id.0), |(_, n)| n.clone())
+    }
+
+    /// Follows the producer identity. Returns true when the sample must not be estimated
+    /// (the drive is in `Fault`).
+    fn track_producer(&mut self, id: ProducerId, sample: &InverterSample, now_ns: u64) -> bool {
+        if self.state == DriveState::Fault {
+            if self.producer != Some(id) {
+                self.replaced_producer = self.producer;
+                self.producer = Some(id);
+                self.last_producer_switch_ns = now_ns;
+            }
+            if now_ns.saturating_sub(self.last_producer_switch_ns)
+                < self.settings.staleness_timeout_ns
+            {
+                return true;
+            }
+            tracing::warn!(
+                "drive {}: only {} has published for {:.1} ms: producer conflict over, \
+                 estimator reset",
+                self.drive_id,
+                self.producer_name(id),
+                self.settings.staleness_timeout_ns as f64 / 1e6
+            );
+            self.state = DriveState::Running;
+            self.begin_stream();
+            self.fault_text.clear();
+            return false;
+        }
+        match self.producer {
+            None => self.producer = Some(id),
+            Some(current) if current == id => {}
+            Some(current) if self.replaced_producer == Some(id) => {
+                self.state = DriveState::Fault;
+                self.counters.producer_conflicts += 1;
+                self.last_producer_switch_ns = now_ns;
+                self.replaced_producer = Some(current);
+                self.producer = Some(id);
+                let (a, b) = (self.producer_name(current), self.producer_name(id));
+                tracing::error!(
+                    "drive {}: two producers publish samples at once: {a} and {b}; their \
+                     streams mix two drives' data, nothing is estimated until one of them \
+                     stops (give each producer its own --drive)",
+                    self.drive_id
+                );
+                self.fault_text = format!("2 producers: {a} & {b}");
+                return true;
+            }
+            Some(current) => {
+                tracing::info!(
+                    "drive {}: new producer {} (sequence {}) replaces {}: new stream, \
+                     estimator reset",
+                    self.drive_id,
+                    self.producer_name(id),
+                    sample.sequence,
+                    self.producer_name(current)
+                );
+                self.replaced_producer = Some(current);
+                self.producer = Some(id);
+                self.begin_stream();
+            }
+        }
+        false
+    }
+
+    /// A new producer stream: nothing of the previous one may enter its estimates, and
+    /// its sequence numbers are not compared with the previous one's.
+    fn begin_stream(&mut self) {
+        self.estimator.reset();
+        self.last_sequence = None;
+        self.counters.streams += 1;
     }
 
     pub fn drive_id(&self) -> u32 {
@@ -181,11 +319,22 @@ impl<E: SampleEstimator> DrivePipeline<E> {
     pub fn on_sample(
         &mut self,
         sample: &InverterSample,
+        producer: ProducerId,
         now_ns: u64,
     ) -> Option<TemperatureEstimate> {
         self.counters.samples_in += 1;
         self.last_arrival_ns = Some(now_ns);
         self.last_sample_timestamp_ns = Some(sample.timestamp_ns);
+        if self.state == DriveState::Stale && self.producer.is_some_and(|p| p != producer) {
+            // Resuming with another producer: the restart rule below resets, not this.
+            self.state = DriveState::Running;
+        }
+        if self.track_producer(producer, sample, now_ns) {
+            self.counters.samples_invalid += 1;
+            let mut held = self.held_estimate(sample);
+            held.flags = (held.flags & !flags::VALID) | flags::OUT_OF_ORDER;
+            return self.decimate(held, sample.sequence);
+        }
         match self.state {
             DriveState::Waiting => {
                 tracing::info!(
@@ -203,7 +352,7 @@ impl<E: SampleEstimator> DrivePipeline<E> {
                 );
                 self.estimator.reset();
             }
-            DriveState::Running => {}
+            DriveState::Running | DriveState::Fault => {}
         }
         self.state = DriveState::Running;
 
@@ -321,7 +470,7 @@ impl<E: SampleEstimator> DrivePipeline<E> {
     /// When the drive turns stale if no sample arrives before.
     pub fn stale_deadline_ns(&self) -> Option<u64> {
         match self.state {
-            DriveState::Running => self
+            DriveState::Running | DriveState::Fault => self
                 .last_arrival_ns
                 .map(|t| t.max(self.watched_since_ns) + self.settings.staleness_timeout_ns),
             _ => None,
@@ -332,7 +481,7 @@ impl<E: SampleEstimator> DrivePipeline<E> {
     /// turned stale, or once per status period while it stays stale.
     pub fn on_tick(&mut self, now_ns: u64) -> Option<TemperatureEstimate> {
         match self.state {
-            DriveState::Running => {
+            DriveState::Running | DriveState::Fault => {
                 let deadline = self.stale_deadline_ns()?;
                 if now_ns < deadline {
                     return None;
@@ -403,7 +552,11 @@ impl<E: SampleEstimator> DrivePipeline<E> {
                 .map_or(u64::MAX, |t| now_ns.saturating_sub(t)),
             ..Default::default()
         };
-        s.set_last_error(&self.last_error);
+        if self.state == DriveState::Fault {
+            s.set_last_error(&self.fault_text);
+        } else {
+            s.set_last_error(&self.last_error);
+        }
         s
     }
 }
@@ -437,6 +590,9 @@ mod tests {
     }
 
     const MS: u64 = 1_000_000;
+    const A: ProducerId = ProducerId(0xa);
+    const B: ProducerId = ProducerId(0xb);
+    const C: ProducerId = ProducerId(0xc);
 
     fn pipeline(decimation: u32) -> DrivePipeline<Fake> {
         DrivePipeline::new(
@@ -466,7 +622,7 @@ mod tests {
         let mut p = pipeline(1);
         for k in 0..100u64 {
             let e = p
-                .on_sample(&sample(k, k * 50_000, k as f64), k * 50_000)
+                .on_sample(&sample(k, k * 50_000, k as f64), A, k * 50_000)
                 .unwrap();
             assert_eq!(e.sample_sequence, k);
             assert_eq!(e.sequence, k);
@@ -486,7 +642,7 @@ mod tests {
     fn decimation_publishes_every_nth_but_estimates_all() {
         let mut p = pipeline(4);
         let published: Vec<u64> = (0..10)
-            .filter_map(|k| p.on_sample(&sample(k, 0, 1.0), 0))
+            .filter_map(|k| p.on_sample(&sample(k, 0, 1.0), A, 0))
             .map(|e| e.sample_sequence)
             .collect();
         assert_eq!(published, vec![0, 4, 8]);
@@ -500,20 +656,20 @@ mod tests {
         let mut published = Vec::new();
         for k in 0..7 {
             published.extend(
-                p.on_sample(&sample(k, 0, 1.0), 0)
+                p.on_sample(&sample(k, 0, 1.0), A, 0)
                     .map(|e| e.sample_sequence),
             );
         }
         assert!(p.on_tick(100 * MS).is_some(), "stale");
         for k in 7..12 {
             published.extend(
-                p.on_sample(&sample(k, 0, 1.0), 200 * MS)
+                p.on_sample(&sample(k, 0, 1.0), A, 200 * MS)
                     .map(|e| e.sample_sequence),
             );
         }
         for k in 0..3 {
             published.extend(
-                p.on_sample(&sample(k, 0, 1.0), 200 * MS)
+                p.on_sample(&sample(k, 0, 1.0), A, 200 * MS)
                     .map(|e| e.sample_sequence),
             );
         }
@@ -523,29 +679,29 @@ mod tests {
     #[test]
     fn gaps_count_as_lost_and_repeats_are_never_valid() {
         let mut p = pipeline(1);
-        p.on_sample(&sample(0, 0, 1.0), 0);
-        p.on_sample(&sample(1, 0, 1.0), 0);
-        p.on_sample(&sample(5, 0, 2.0), 0);
+        p.on_sample(&sample(0, 0, 1.0), A, 0);
+        p.on_sample(&sample(1, 0, 1.0), A, 0);
+        p.on_sample(&sample(5, 0, 2.0), A, 0);
         assert_eq!(p.counters().samples_lost, 3);
-        let e = p.on_sample(&sample(5, 0, 99.0), 0).unwrap();
+        let e = p.on_sample(&sample(5, 0, 99.0), A, 0).unwrap();
         assert!(!e.is_valid());
         assert_ne!(e.flags & flags::OUT_OF_ORDER, 0);
         // The repeat was not given to the estimator: the value is the held one.
         assert_eq!(e.t_magnet_filtered_c, 2.0);
-        let e = p.on_sample(&sample(3, 0, 99.0), 0).unwrap();
+        let e = p.on_sample(&sample(3, 0, 99.0), A, 0).unwrap();
         assert!(!e.is_valid());
         assert_eq!(p.counters().out_of_order, 2);
         assert_eq!(p.counters().samples_invalid, 2);
         assert_eq!(p.estimator.steps, 3);
         // The stream continues normally after the disorder.
-        assert!(p.on_sample(&sample(6, 0, 3.0), 0).unwrap().is_valid());
+        assert!(p.on_sample(&sample(6, 0, 3.0), A, 0).unwrap().is_valid());
         assert_eq!(p.counters().samples_lost, 3);
     }
 
     #[test]
     fn bad_input_counts_invalid_and_is_not_valid() {
         let mut p = pipeline(1);
-        let e = p.on_sample(&sample(0, 0, f64::NAN), 0).unwrap();
+        let e = p.on_sample(&sample(0, 0, f64::NAN), A, 0).unwrap();
         assert!(!e.is_valid());
         assert_eq!(p.counters().samples_invalid, 1);
     }
@@ -553,7 +709,7 @@ mod tests {
     #[test]
     fn a_freeze_of_the_daemon_itself_restarts_the_staleness_window() {
         let mut p = pipeline(1);
-        p.on_sample(&sample(0, 0, 80.0), 0);
+        p.on_sample(&sample(0, 0, 80.0), A, 0);
         // Woke 20 ms late: within half the 50 ms timeout, an ordinary late wake-up.
         assert!(!p.excuse_own_freeze(20 * MS, 45 * MS));
         assert_eq!(p.stale_deadline_ns(), Some(50 * MS));
@@ -574,7 +730,7 @@ mod tests {
     #[test]
     fn stale_after_timeout_then_resumes_with_reset() {
         let mut p = pipeline(1);
-        p.on_sample(&sample(0, 0, 80.0), 0);
+        p.on_sample(&sample(0, 0, 80.0), A, 0);
         assert_eq!(p.stale_deadline_ns(), Some(50 * MS));
         assert!(p.on_tick(49 * MS).is_none());
         let e = p.on_tick(50 * MS).expect("stale estimate");
@@ -590,7 +746,9 @@ mod tests {
         assert_eq!(status.drive_state(), DriveState::Stale);
         assert_eq!(status.last_sample_age_ns, 150 * MS);
         // Samples come back: running again, estimator reset, no loss counted.
-        let e = p.on_sample(&sample(1, 200 * MS, 81.0), 200 * MS).unwrap();
+        let e = p
+            .on_sample(&sample(1, 200 * MS, 81.0), A, 200 * MS)
+            .unwrap();
         assert!(e.is_valid());
         assert_eq!(p.state(), DriveState::Running);
         assert_eq!(p.estimator.resets, 1);
@@ -602,9 +760,9 @@ mod tests {
     fn restarted_producer_is_a_new_stream_not_a_disorder() {
         let mut p = pipeline(1);
         for k in 0..10 {
-            p.on_sample(&sample(k, 0, 1.0), 0);
+            p.on_sample(&sample(k, 0, 1.0), A, 0);
         }
-        let e = p.on_sample(&sample(0, 0, 1.0), 0).unwrap();
+        let e = p.on_sample(&sample(0, 0, 1.0), A, 0).unwrap();
         assert!(e.is_valid());
         assert_eq!(p.counters().out_of_order, 0);
         assert_eq!(p.counters().streams, 2);
@@ -614,8 +772,8 @@ mod tests {
     #[test]
     fn late_samples_are_counted() {
         let mut p = pipeline(1);
-        p.on_sample(&sample(0, 0, 1.0), 60 * MS);
-        p.on_sample(&sample(1, 59 * MS, 1.0), 60 * MS);
+        p.on_sample(&sample(0, 0, 1.0), A, 60 * MS);
+        p.on_sample(&sample(1, 59 * MS, 1.0), A, 60 * MS);
         assert_eq!(p.counters().samples_late, 1);
     }
 
@@ -632,7 +790,7 @@ mod tests {
     #[test]
     fn reload_keeps_counting_without_false_loss() {
         let mut p = pipeline(1);
-        p.on_sample(&sample(0, 0, 1.0), 0);
+        p.on_sample(&sample(0, 0, 1.0), A, 0);
         p.replace(
             Fake::default(),
             DriveSettings {
@@ -641,10 +799,111 @@ mod tests {
                 status_period_ns: 100 * MS,
             },
         );
-        assert!(p.on_sample(&sample(1, 0, 1.0), 0).is_none());
-        assert!(p.on_sample(&sample(2, 0, 1.0), 0).is_some());
+        assert!(p.on_sample(&sample(1, 0, 1.0), A, 0).is_none());
+        assert!(p.on_sample(&sample(2, 0, 1.0), A, 0).is_some());
         assert_eq!(p.counters().samples_lost, 0);
         p.set_last_error("reload failed: x");
         assert_eq!(p.status(0).last_error(), "reload failed: x");
+    }
+
+    #[test]
+    fn a_new_producer_identity_is_a_restart_whatever_its_first_sequence() {
+        let mut p = pipeline(1);
+        for k in 0..10 {
+            p.on_sample(&sample(k, 0, 1.0), A, 0);
+        }
+        // The replacement's first sequence is not 0 and lies below the old one's: still
+        // a new stream, not a disorder and no loss.
+        let e = p.on_sample(&sample(3, 0, 2.0), B, 0).unwrap();
+        assert!(e.is_valid());
+        assert!(p.on_sample(&sample(4, 0, 2.0), B, 0).unwrap().is_valid());
+        let c = p.counters();
+        assert_eq!((c.out_of_order, c.samples_lost, c.streams), (0, 0, 2));
+        assert_eq!(p.estimator.resets, 1);
+        assert_eq!(p.state(), DriveState::Running);
+        // A third producer later (the second restarted): another restart, no fault.
+        assert!(p.on_sample(&sample(0, 0, 3.0), C, 0).unwrap().is_valid());
+        assert_eq!(p.state(), DriveState::Running);
+        assert_eq!(p.counters().producer_conflicts, 0);
+    }
+
+    #[test]
+    fn interleaved_producers_are_a_fault_naming_both_and_never_valid() {
+        let mut p = pipeline(1);
+        p.name_producer(A, "pmtemp-produce-0 pid 100");
+        p.name_producer(B, "pmtemp-produce-0 pid 200");
+        for k in 0..10 {
+            p.on_sample(&sample(k, k * MS / 20, 1.0), A, k * MS / 20);
+        }
+        let steps_before = p.estimator.steps;
+        // B starts while A goes on: the first B sample looks like a restart...
+        p.on_sample(&sample(0, MS, 50.0), B, MS);
+        // ...until A shows up again.
+        let mut t = MS;
+        for k in 0..100u64 {
+            t += MS / 20;
+            let (seq, who) = if k % 2 == 0 {
+                (10 + k / 2, A)
+            } else {
+                (1 + k / 2, B)
+            };
+            if let Some(e) = p.on_sample(&sample(seq, t, 99.0), who, t) {
+                assert!(!e.is_valid(), "{e:?}");
+                assert_ne!(e.flags & flags::OUT_OF_ORDER, 0);
+            }
+            assert_eq!(p.state(), DriveState::Fault);
+        }
+        // Only the first B sample reached the (reset) estimator.
+        assert_eq!(p.estimator.steps, steps_before + 1);
+        let status = p.status(t);
+        assert_eq!(status.drive_state(), DriveState::Fault);
+        let text = status.last_error();
+        assert!(
+            text.contains("pid 100") && text.contains("pid 200"),
+            "{text}"
+        );
+        assert_eq!(p.counters().producer_conflicts, 1);
+        // A reload does not hide the fault.
+        p.set_last_error("");
+        assert!(p.status(t).last_error().contains("pid 200"));
+        // The timeout passes with samples of both: still a fault.
+        for k in 0..40u64 {
+            t += 5 * MS;
+            let who = if k % 2 == 0 { A } else { B };
+            p.on_sample(&sample(200 + k, t, 99.0), who, t);
+        }
+        assert_eq!(p.state(), DriveState::Fault);
+        // B stops; A alone for a staleness timeout: running on A's samples only.
+        let last_b = t;
+        let mut valid = false;
+        for k in 0..20u64 {
+            t += 5 * MS;
+            let e = p.on_sample(&sample(300 + k, t, 42.0), A, t).unwrap();
+            if t - last_b < 50 * MS {
+                assert!(!e.is_valid());
+                assert_eq!(p.state(), DriveState::Fault);
+            } else {
+                valid |= e.is_valid();
+            }
+        }
+        assert!(valid);
+        assert_eq!(p.state(), DriveState::Running);
+        assert_eq!(p.status(t).last_error(), "");
+        // B coming back is a conflict at once, not a restart.
+        p.on_sample(&sample(500, t, 1.0), B, t);
+        assert_eq!(p.state(), DriveState::Fault);
+        assert_eq!(p.counters().producer_conflicts, 2);
+    }
+
+    #[test]
+    fn a_fault_without_samples_turns_stale() {
+        let mut p = pipeline(1);
+        p.on_sample(&sample(0, 0, 1.0), A, 0);
+        p.on_sample(&sample(0, 0, 1.0), B, 0);
+        p.on_sample(&sample(1, 0, 1.0), A, 0);
+        assert_eq!(p.state(), DriveState::Fault);
+        let e = p.on_tick(50 * MS).expect("stale estimate");
+        assert!(!e.is_valid());
+        assert_eq!(p.state(), DriveState::Stale);
     }
 }

@@ -31,13 +31,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
+use iceoryx2::prelude::{CallbackProgression, PayloadHeader, SignalHandlingMode, WaitSetBuilder};
 use pmtemp_shared::{ServiceNames, TemperatureEstimate};
 
 use crate::ipc::{self, Svc, now_ns};
 use crate::transport::{Transport, uds};
 use config::{Config, LoadedDrive, WaitStrategy};
-use drive::{DrivePipeline, DriveSettings};
+use drive::{DrivePipeline, DriveSettings, ProducerId};
 
 /// Flags set by the signal handlers.
 #[derive(Debug, Clone)]
@@ -204,14 +204,29 @@ impl DrivePorts {
         }
     }
 
-    fn next_sample(&mut self) -> Result<Option<pmtemp_shared::InverterSample>, String> {
+    /// The next sample, with who published it. A publisher seen for the first time is
+    /// named in `pipeline` (node name and pid, looked up once per publisher).
+    fn next_sample(
+        &mut self,
+        pipeline: &mut Pipeline,
+    ) -> Result<Option<(pmtemp_shared::InverterSample, ProducerId)>, String> {
         match &mut self.input {
             SampleInput::Iceoryx2 { subscriber, .. } => match subscriber.receive() {
-                Ok(Some(received)) => Ok(Some(*received.payload())),
+                Ok(Some(received)) => {
+                    let header = received.header();
+                    let id = ProducerId(header.publisher_id().value());
+                    if !pipeline.knows_producer(id) {
+                        pipeline.name_producer(id, ipc::describe_node(&header.node_id()));
+                    }
+                    Ok(Some((*received.payload(), id)))
+                }
                 Ok(None) => Ok(None),
                 Err(e) => Err(format!("{e:?}")),
             },
-            SampleInput::Uds(hub) => hub.receive().map_err(|e| e.to_string()),
+            SampleInput::Uds(hub) => hub
+                .receive()
+                .map(|s| s.map(|s| (s, ProducerId::UNKNOWN)))
+                .map_err(|e| e.to_string()),
         }
     }
 
@@ -229,13 +244,13 @@ impl DrivePorts {
         let mut n = 0;
         let mut published = false;
         while n < DRAIN_BATCH {
-            match self.next_sample() {
-                Ok(Some(sample)) => {
+            match self.next_sample(pipeline) {
+                Ok(Some((sample, producer))) => {
                     n += 1;
                     if let Some(c) = &mut self.cadence {
                         c.observe(sample.sequence, sample.timestamp_ns);
                     }
-                    if let Some(e) = pipeline.on_sample(&sample, now_ns()) {
+                    if let Some(e) = pipeline.on_sample(&sample, producer, now_ns()) {
                         self.publish_estimate(pipeline, e);
                         published = true;
                     }

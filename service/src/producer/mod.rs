@@ -153,7 +153,23 @@ impl Sink {
                 let node = ipc::create_node(&format!("pmtemp-produce-{}", opts.drive_id))?;
                 let samples = ipc::sample_service(&node, &names.samples)?;
                 let events = ipc::event_service(&node, &names.sample_events)?;
-                let publisher = ipc::sample_publisher(&samples)?;
+                let max_publishers = samples.static_config().max_publishers();
+                if max_publishers > 1 {
+                    // Created by another program (or release) with other settings: iceoryx2
+                    // will not refuse a second producer here; the daemon detects one.
+                    tracing::warn!(
+                        "{} allows {max_publishers} publishers, not 1: it was created by a \
+                         program with other settings; a second producer on this drive would \
+                         not be refused (the daemon reports it as a fault)",
+                        names.samples
+                    );
+                }
+                let publisher = ipc::sample_publisher(&samples).with_context(|| {
+                    format!(
+                        "drive {} (namespace `{}`): cannot publish samples",
+                        opts.drive_id, opts.namespace
+                    )
+                })?;
                 let notifier = match opts.notify {
                     NotifyMode::Every | NotifyMode::Batch => Some(ipc::notifier(&events)?),
                     NotifyMode::None => None,
