@@ -37,7 +37,7 @@ extern "C" {
 /* Reading kinds: pmtemp_reading.kind and the non-negative returns of _latest/_wait_next. */
 #define PMTEMP_FRESH 0        /* young, valid: use estimate.t_magnet_filtered_c */
 #define PMTEMP_INVALID 1      /* young, but flags say it may not be used */
-#define PMTEMP_STALE 2        /* older than max_age (or none yet from a present estimator) */
+#define PMTEMP_STALE 2        /* data older than max_age (or none yet from a present estimator) */
 #define PMTEMP_NO_ESTIMATOR 3 /* no estimator publishes for this drive */
 
 /* Status codes. */
@@ -87,7 +87,7 @@ typedef struct pmtemp_estimate {
 typedef struct pmtemp_reading {
     int32_t kind;          /* PMTEMP_FRESH .. PMTEMP_NO_ESTIMATOR */
     uint32_t has_estimate; /* 1 when estimate holds data (fresh or not), else 0 */
-    uint64_t age_ns;       /* age of estimate, or PMTEMP_AGE_UNKNOWN */
+    uint64_t age_ns;       /* age of its data (now - sample_timestamp_ns), or PMTEMP_AGE_UNKNOWN */
     pmtemp_estimate estimate;
 } pmtemp_reading;
 

@@ -58,7 +58,10 @@ pub struct ClientConfig {
     /// iceoryx2 service namespace; must match the daemon's (default
     /// [`DEFAULT_NAMESPACE`]).
     pub namespace: String,
-    /// An estimate older than this (by `CLOCK_MONOTONIC`) is [`Reading::Stale`].
+    /// An estimate whose data is older than this is [`Reading::Stale`]: age is
+    /// `CLOCK_MONOTONIC` now − `sample_timestamp_ns`, so a backlog the daemon publishes
+    /// after a freeze is stale however recently it was published
+    /// ([`crate::reading::data_age_at`]).
     pub max_age: Duration,
     /// How often to retry opening the services while no estimator is reachable; also
     /// the longest single sleep inside [`Client::wait_next`].

@@ -97,10 +97,12 @@ fn fill(reading: &Reading) -> PmtempReading {
     };
     let age_ns = match reading {
         Reading::Stale { age: Some(a), .. } => u64::try_from(a.as_nanos()).unwrap_or(u64::MAX - 1),
-        Reading::Fresh(e) | Reading::Invalid(e) => crate::clock::age_of(e.publish_timestamp_ns)
-            .map_or(PMTEMP_AGE_UNKNOWN, |a| {
-                u64::try_from(a.as_nanos()).unwrap_or(u64::MAX - 1)
-            }),
+        Reading::Fresh(e) | Reading::Invalid(e) => {
+            crate::reading::data_age_at(e, crate::clock::monotonic_now_ns())
+                .map_or(PMTEMP_AGE_UNKNOWN, |a| {
+                    u64::try_from(a.as_nanos()).unwrap_or(u64::MAX - 1)
+                })
+        }
         _ => PMTEMP_AGE_UNKNOWN,
     };
     match reading.estimate() {

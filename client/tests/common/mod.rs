@@ -90,13 +90,17 @@ impl FakeDaemon {
 
     /// Publishes an estimate stamped now, then notifies, like the daemon.
     pub fn publish(&mut self, t_c: f64, est_flags: u32) -> TemperatureEstimate {
+        let now_ns = monotonic_now_ns();
         let est = TemperatureEstimate {
             drive_id: self.drive_id,
             flags: est_flags,
             sequence: self.sequence,
             t_magnet_filtered_c: t_c,
             t_magnet_raw_c: t_c + 0.5,
-            publish_timestamp_ns: monotonic_now_ns(),
+            // The daemon estimates a sample the moment it arrives; the client judges the
+            // sample's age.
+            sample_timestamp_ns: now_ns,
+            publish_timestamp_ns: now_ns,
             ..Default::default()
         };
         self.sequence += 1;
