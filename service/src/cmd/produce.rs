@@ -8,6 +8,7 @@ use std::sync::atomic::AtomicBool;
 use anyhow::{Context, Result};
 use pmtemp_shared::DEFAULT_NAMESPACE;
 
+use crate::daemon::config::LogLevel;
 use crate::daemon::logging;
 use crate::producer::{self, NotifyMode, Pacing, ProducerOptions, SampleSource, source};
 use crate::rt::{self, RtOptions};
@@ -28,28 +29,30 @@ pub struct Args {
     /// Replay a recording (CSV or binary capture).
     #[arg(long)]
     pub replay: Option<PathBuf>,
-    /// Replay (or simulate) this many times faster than the source's own time.
-    #[arg(long, default_value_t = 1.0)]
+    /// Replay (or simulate) this many times faster than the source's own time
+    /// (0.001 to 1000).
+    #[arg(long, default_value_t = 1.0, value_parser = speedup)]
     pub speedup: f64,
     /// Publish at exactly this rate, one source sample per period, whatever the
-    /// source's own sample times are.
-    #[arg(long)]
+    /// source's own sample times are (1 Hz to 1 MHz).
+    #[arg(long, value_parser = rate_hz)]
     pub rate_hz: Option<f64>,
-    /// Stop after this many seconds of publishing.
-    #[arg(long)]
+    /// Stop after this many seconds of publishing (above 0, at most a year).
+    #[arg(long, value_parser = duration_s)]
     pub duration: Option<f64>,
     /// When to notify `sample_events` (event-driven daemons wait for it): after every
     /// sample, `batch` (the same while the producer keeps up, once per 16 samples while it
     /// is more than 16 periods behind), or never (polling daemons).
     #[arg(long, value_enum, default_value = "batch")]
     pub notify: NotifyMode,
-    /// Spin this long before each deadline instead of sleeping (lower jitter, more CPU).
-    #[arg(long, default_value_t = 0.0)]
+    /// Spin this long before each deadline instead of sleeping (lower jitter, more CPU;
+    /// 0 to 1 000 000 µs).
+    #[arg(long, default_value_t = 0.0, value_parser = spin_us)]
     pub spin_us: f64,
     /// A stall longer than this moves the schedule forward instead of catching up with a
     /// burst (the default keeps a 20 kHz burst well within the daemon's sample buffer,
     /// `qos::SAMPLE_BUFFER`).
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, value_parser = max_catch_up_ms)]
     pub max_catch_up_ms: f64,
     /// Crash on purpose (SIGKILL itself) after this many samples; for fault tests.
     #[arg(long)]
@@ -57,8 +60,8 @@ pub struct Args {
     /// Wait until this many subscribers (daemon, observers) are connected first.
     #[arg(long, default_value_t = 0)]
     pub wait_for_subscribers: usize,
-    /// How long to wait for them, seconds.
-    #[arg(long, default_value_t = 10.0)]
+    /// How long to wait for them, seconds (0 to 86400).
+    #[arg(long, default_value_t = 10.0, value_parser = wait_timeout_s)]
     pub wait_timeout: f64,
     /// Recording channels to carry in auxiliary slots 0.. (replay only).
     #[arg(long, value_delimiter = ',')]
@@ -73,8 +76,8 @@ pub struct Args {
     #[arg(long)]
     pub lock_memory: bool,
     /// Log level when RUST_LOG is not set.
-    #[arg(long, default_value = "info")]
-    pub log_level: String,
+    #[arg(long, value_enum, default_value_t = LogLevel::Info)]
+    pub log_level: LogLevel,
     /// Transport of the samples: iceoryx2 shared memory, or Unix domain sockets (the
     /// load test's baseline; the daemon must run with the same `--transport`).
     #[arg(long, value_enum, default_value_t = Transport::Iceoryx2)]
@@ -82,12 +85,9 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    logging::init(&args.log_level);
+    logging::init(args.log_level.as_str());
     crate::ipc::init_iceoryx2_logging();
-    let speedup = producer::positive(args.speedup, "--speedup")?;
-    if let Some(r) = args.rate_hz {
-        producer::positive(r, "--rate-hz")?;
-    }
+    let speedup = args.speedup;
     let mut src: Box<dyn SampleSource> = match (&args.scenario, &args.replay) {
         (Some(name), None) => Box::new(source::SimSource::open(name)?),
         (None, Some(path)) => Box::new(source::ReplaySource::open(path, &args.aux)?),
@@ -112,8 +112,8 @@ pub fn run(args: Args) -> Result<()> {
         pacing,
         duration_s: args.duration,
         notify: args.notify,
-        spin_ns: (args.spin_us.max(0.0) * 1e3) as u64,
-        max_catch_up_ns: (args.max_catch_up_ms.max(0.0) * 1e6) as u64,
+        spin_ns: (args.spin_us * 1e3) as u64,
+        max_catch_up_ns: (args.max_catch_up_ms * 1e6) as u64,
         kill_after_samples: args.kill_after_samples,
         wait_for_subscribers: args.wait_for_subscribers,
         wait_timeout_s: args.wait_timeout,
@@ -144,4 +144,99 @@ pub fn run(args: Args) -> Result<()> {
     );
     println!("{}", serde_json::to_string(&summary)?);
     Ok(())
+}
+
+/// A finite number within `min..=max` (`unit` for the message); clap names the option.
+fn ranged(text: &str, min: f64, max: f64, unit: &str) -> Result<f64, String> {
+    let v: f64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{text}` is not a number"))?;
+    if !(v.is_finite() && (min..=max).contains(&v)) {
+        return Err(format!("must be between {min} and {max} {unit}, got {v}"));
+    }
+    Ok(v)
+}
+
+// The bounds keep every period and deadline in whole nanoseconds within u64 and the
+// pacer's arithmetic exact: a rate of 1e-9 Hz would be a period of 31 years.
+fn rate_hz(text: &str) -> Result<f64, String> {
+    ranged(text, 1.0, 1e6, "Hz")
+}
+
+fn duration_s(text: &str) -> Result<f64, String> {
+    let v = ranged(text, 0.0, 365.0 * 86_400.0, "s")?;
+    if v == 0.0 {
+        return Err("must be above 0 s (omit --duration to run until the source ends)".into());
+    }
+    Ok(v)
+}
+
+fn speedup(text: &str) -> Result<f64, String> {
+    ranged(text, 1e-3, 1e3, "(times the source's own pace)")
+}
+
+fn spin_us(text: &str) -> Result<f64, String> {
+    ranged(text, 0.0, 1e6, "µs")
+}
+
+fn max_catch_up_ms(text: &str) -> Result<f64, String> {
+    ranged(text, 0.0, 60_000.0, "ms")
+}
+
+fn wait_timeout_s(text: &str) -> Result<f64, String> {
+    ranged(text, 0.0, 86_400.0, "s")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Debug, clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: Args,
+    }
+
+    fn parse(extra: &[&str]) -> Result<Args, String> {
+        let mut argv = vec!["produce", "--scenario", "steady"];
+        argv.extend_from_slice(extra);
+        Cli::try_parse_from(argv)
+            .map(|c| c.args)
+            .map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn numbers_out_of_range_are_refused_naming_the_option() {
+        let cases: [(&[&str], &str); 9] = [
+            (&["--rate-hz", "1e-9"], "--rate-hz"),
+            (&["--rate-hz=-5"], "--rate-hz"),
+            (&["--rate-hz", "inf"], "--rate-hz"),
+            (&["--duration=-1"], "--duration"),
+            (&["--duration", "0"], "--duration"),
+            (&["--speedup", "0"], "--speedup"),
+            (&["--spin-us=-1"], "--spin-us"),
+            (&["--max-catch-up-ms", "nan"], "--max-catch-up-ms"),
+            (&["--wait-timeout=-3"], "--wait-timeout"),
+        ];
+        for (argv, option) in cases {
+            let e = parse(argv).expect_err(&format!("{argv:?} accepted"));
+            assert!(e.contains(option) && e.contains("must be"), "{argv:?}: {e}");
+        }
+        let e = parse(&["--rate-hz", "1e-9"]).unwrap_err();
+        assert!(e.contains("between 1 and 1000000 Hz"), "{e}");
+        let e = parse(&["--log-level", "warnig"]).unwrap_err();
+        assert!(e.contains("warnig") && e.contains("warn"), "{e}");
+    }
+
+    #[test]
+    fn values_in_range_parse() {
+        let a = parse(&["--rate-hz", "20000", "--duration", "0.5", "--speedup", "2"]).unwrap();
+        assert_eq!(
+            (a.rate_hz, a.duration, a.speedup),
+            (Some(20000.0), Some(0.5), 2.0)
+        );
+        assert_eq!(parse(&[]).unwrap().log_level, LogLevel::Info);
+    }
 }

@@ -26,8 +26,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // The level is known only after parsing; parse errors are still reported (anyhow).
     let level = Config::load(&args.config)
         .map(|c| c.log_level)
-        .unwrap_or_else(|_| "info".into());
-    let log = logging::init(&level);
+        .unwrap_or_default();
+    let log = logging::init(level.as_str());
     crate::ipc::init_iceoryx2_logging();
     if args.check {
         let config = Config::load(&args.config)?;

@@ -39,11 +39,38 @@ pub enum WaitStrategy {
     },
 }
 
+/// `log_level`: an enumeration, so that a misspelt level is an error instead of a
+/// tracing filter that matches nothing (`"warnig"` would be a valid filter directive
+/// naming a module, and switch every log line off). Per-module filters go in `RUST_LOG`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum LogLevel {
+    Error,
+    Warn,
+    #[default]
+    Info,
+    Debug,
+    Trace,
+}
+
+impl LogLevel {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LogLevel::Error => "error",
+            LogLevel::Warn => "warn",
+            LogLevel::Info => "info",
+            LogLevel::Debug => "debug",
+            LogLevel::Trace => "trace",
+        }
+    }
+}
+
+/// Largest `publish_decimation`: 50 ms between estimates at 20 kHz. More would leave
+/// protection clients (`max_age` 50-100 ms) between estimates reading stale.
+pub const MAX_PUBLISH_DECIMATION: u32 = 1000;
+
 fn default_namespace() -> String {
     DEFAULT_NAMESPACE.to_string()
-}
-fn default_log_level() -> String {
-    "info".to_string()
 }
 fn default_decimation() -> u32 {
     1
@@ -86,8 +113,8 @@ pub struct DriveConfig {
 pub struct Config {
     #[serde(default = "default_namespace")]
     pub namespace: String,
-    #[serde(default = "default_log_level")]
-    pub log_level: String,
+    #[serde(default)]
+    pub log_level: LogLevel,
     #[serde(default = "default_decimation")]
     pub publish_decimation: u32,
     #[serde(default = "default_staleness_ms")]
@@ -191,7 +218,6 @@ impl Config {
                 "namespace = \"{ns}\": use letters, digits, '-', '_', '.', inner '/' only"
             ));
         }
-        super::logging::parse_filter(&self.log_level)?;
         check_decimation("publish_decimation", self.publish_decimation)?;
         check_ms(
             "staleness_timeout_ms",
@@ -244,15 +270,69 @@ impl Config {
             if let Some(ms) = d.staleness_timeout_ms {
                 check_ms(&key("staleness_timeout_ms"), ms, 0.1, 600_000.0)?;
             }
+            check_estimator_limits(&key("estimator"), &d.estimator)?;
         }
         Ok(())
     }
 }
 
+/// Physical bounds of the estimator's plausibility limits and range margins, checked
+/// here because `EstimatorConfig::validate` (in `pmtemp-tables`) takes `inf` as "no
+/// limit": a limit that is infinite, or beyond anything a drive can reach, switches its
+/// check off, and a protection input must not run without it. (key, value, min, max).
+fn estimator_limits(e: &EstimatorConfig) -> [(&'static str, f64, f64, f64); 7] {
+    [
+        // A traction inverter's phase current stays well below 10 kA.
+        ("max_abs_current_a", e.max_abs_current_a, 1.0, 10_000.0),
+        // DC links up to 1500 V; the voltage vector never exceeds it.
+        ("max_abs_voltage_v", e.max_abs_voltage_v, 1.0, 5_000.0),
+        // 100 000 rad/s electrical: 240 000 min⁻¹ with 4 pole pairs.
+        ("max_abs_speed_rad_s", e.max_abs_speed_rad_s, 1.0, 100_000.0),
+        (
+            "speed_range_margin_rad_s",
+            e.speed_range_margin_rad_s,
+            0.0,
+            10_000.0,
+        ),
+        (
+            "current_range_margin_a",
+            e.current_range_margin_a,
+            0.0,
+            1_000.0,
+        ),
+        // Absolute zero; and above SmCo's Curie temperature (800 °C) no magnet is left.
+        (
+            "min_plausible_temp_c",
+            e.min_plausible_temp_c,
+            -273.15,
+            800.0,
+        ),
+        (
+            "max_plausible_temp_c",
+            e.max_plausible_temp_c,
+            -273.15,
+            800.0,
+        ),
+    ]
+}
+
+fn check_estimator_limits(prefix: &str, e: &EstimatorConfig) -> Result<(), String> {
+    for (key, value, min, max) in estimator_limits(e) {
+        if !(value.is_finite() && (min..=max).contains(&value)) {
+            return Err(format!(
+                "{prefix}.{key} = {value}: must be a finite number between {min} and {max} \
+                 (a limit beyond what a drive can reach switches its plausibility check off)"
+            ));
+        }
+    }
+    Ok(())
+}
+
 fn check_decimation(key: &str, n: u32) -> Result<(), String> {
-    if n == 0 {
+    if !(1..=MAX_PUBLISH_DECIMATION).contains(&n) {
         return Err(format!(
-            "{key} = 0: must be at least 1 (1 publishes every estimate)"
+            "{key} = {n}: must be between 1 (every estimate) and {MAX_PUBLISH_DECIMATION} \
+             (clients between two estimates read stale otherwise)"
         ));
     }
     Ok(())
@@ -460,6 +540,7 @@ tables = "builtin"
             ("status_period_ms = 0\n", "status_period_ms"),
             ("namespace = \"a b\"\n", "namespace"),
             ("log_level = \"pmtemp=loud\"\n", "log_level"),
+            ("publish_decimation = 1001\n", "publish_decimation = 1001"),
             (
                 "rt = { sched_fifo_priority = 120 }\n",
                 "rt.sched_fifo_priority",
@@ -570,5 +651,72 @@ tables = "builtin"
         let text = include_str!("../../assets/pmtemp.toml");
         let c = parse(text).unwrap();
         assert!(!c.drives.is_empty());
+    }
+
+    #[test]
+    fn a_misspelt_log_level_is_refused_with_the_valid_values() {
+        let e = parse(&format!("log_level = \"warnig\"\n{MINIMAL}"))
+            .unwrap_err()
+            .to_string();
+        for needle in ["log_level", "warnig", "`error`", "`warn`", "`trace`"] {
+            assert!(e.contains(needle), "`{needle}` missing: {e}");
+        }
+        // A tracing filter directive is not a level either (RUST_LOG takes those).
+        assert!(parse(&format!("log_level = \"info,pmtemp=debug\"\n{MINIMAL}")).is_err());
+        for level in ["error", "warn", "info", "debug", "trace"] {
+            let c = parse(&format!("log_level = \"{level}\"\n{MINIMAL}")).unwrap();
+            assert_eq!(c.log_level.as_str(), level);
+        }
+    }
+
+    #[test]
+    fn decimation_is_bounded_globally_and_per_drive() {
+        assert!(parse(&format!("publish_decimation = 1000\n{MINIMAL}")).is_ok());
+        let e = parse(&format!("publish_decimation = 4294967295\n{MINIMAL}"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("publish_decimation = 4294967295") && e.contains("1000"),
+            "{e}"
+        );
+        let e = parse(&format!("{MINIMAL}publish_decimation = 5000\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("drives[0].publish_decimation = 5000"), "{e}");
+    }
+
+    #[test]
+    fn plausibility_limits_must_be_finite_and_physical() {
+        let cases = [
+            ("max_abs_current_a = inf", "max_abs_current_a = inf"),
+            ("max_abs_current_a = 1e9", "max_abs_current_a = 1000000000"),
+            ("max_abs_current_a = 0.0", "max_abs_current_a = 0"),
+            ("max_abs_voltage_v = inf", "max_abs_voltage_v = inf"),
+            ("max_abs_speed_rad_s = inf", "max_abs_speed_rad_s = inf"),
+            (
+                "speed_range_margin_rad_s = inf",
+                "speed_range_margin_rad_s = inf",
+            ),
+            (
+                "current_range_margin_a = nan",
+                "current_range_margin_a = NaN",
+            ),
+            ("min_plausible_temp_c = -inf", "min_plausible_temp_c = -inf"),
+            ("min_plausible_temp_c = -300", "min_plausible_temp_c = -300"),
+            ("max_plausible_temp_c = inf", "max_plausible_temp_c = inf"),
+            ("max_plausible_temp_c = 5000", "max_plausible_temp_c = 5000"),
+        ];
+        for (line, shown) in cases {
+            let e = parse(&format!("{MINIMAL}[drives.estimator]\n{line}\n"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains(&format!("drives[0].estimator.{shown}")) && e.contains("finite"),
+                "`{line}` gave `{e}`"
+            );
+        }
+        // The shipped defaults are within the bounds.
+        let c = parse(&format!("{MINIMAL}[drives.estimator]\n")).unwrap();
+        assert!(check_estimator_limits("x", &c.drives[0].estimator).is_ok());
     }
 }

@@ -400,7 +400,7 @@ pub fn run_with_transport(
 ) -> Result<()> {
     let config = Config::load(config_path)?;
     let loaded = config::load_drives(&config, config_path)?;
-    if let Err(e) = log.set_level(&config.log_level) {
+    if let Err(e) = log.set_level(config.log_level.as_str()) {
         tracing::warn!("{e}");
     }
     let mut daemon = Daemon {
@@ -489,7 +489,7 @@ impl Daemon<'_> {
         if new_config.rt != self.config.rt {
             tracing::warn!("rt settings changed; they take effect at the next restart");
         }
-        if let Err(e) = self.log.set_level(&new_config.log_level) {
+        if let Err(e) = self.log.set_level(new_config.log_level.as_str()) {
             tracing::warn!("{e}");
         }
         let rebuild = port_layout(&new_config) != port_layout(&self.config);
