@@ -33,6 +33,7 @@
 use crate::clock::monotonic_now_ns;
 use crate::reading::Reading;
 use crate::registry::{RegistryProblem, check_registry};
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -120,6 +121,20 @@ pub enum ClientError {
          its group"
     )]
     Permission { service: String },
+    /// The service has no room for this client's port: every subscriber (or listener)
+    /// slot is taken. Retrying does not help while they are held; `holders` names the
+    /// nodes (name and pid) that hold them.
+    #[error(
+        "service {service} already has its maximum of {max} {what} ({holders}); this client \
+         is refused. Stop a client or watcher that is not needed (listed above by node and \
+         pid), or raise the limit in pmtemp_shared::qos and rebuild every pmtemp program"
+    )]
+    PortLimit {
+        service: String,
+        what: &'static str,
+        max: usize,
+        holders: String,
+    },
     #[error("cannot open service {service}: {detail}")]
     Open { service: String, detail: String },
     /// The iceoryx2 registry directory `dir` (root, service or node directory of the
@@ -645,22 +660,49 @@ impl Client {
             service: service.as_str().to_string(),
             detail,
         };
+        use iceoryx2::port::listener::ListenerCreateError;
+        use iceoryx2::port::subscriber::SubscriberCreateError;
+        let subscriber_err = |service: &ServiceName,
+                              e: SubscriberCreateError,
+                              (nodes, max): (Vec<_>, usize)| {
+            match e {
+                SubscriberCreateError::ExceedsMaxSupportedSubscribers => ClientError::PortLimit {
+                    service: service.as_str().to_string(),
+                    what: "subscribers",
+                    max,
+                    holders: describe_nodes(&nodes),
+                },
+                other => port_err(service, format!("subscriber: {other:?}")),
+            }
+        };
         let estimate_sub = estimates
             .subscriber_builder()
             .buffer_size(ESTIMATE_SUBSCRIBER_BUFFER.max(qos::ESTIMATE_HISTORY))
             .history_request(qos::ESTIMATE_HISTORY)
             .create()
-            .map_err(|e| port_err(&self.names.estimates, format!("subscriber: {e:?}")))?;
-        let listener = events
-            .listener_builder()
-            .create()
-            .map_err(|e| port_err(&self.names.estimate_events, format!("listener: {e:?}")))?;
+            .map_err(|e| subscriber_err(&self.names.estimates, e, subscriber_nodes(&estimates)))?;
+        let listener = events.listener_builder().create().map_err(|e| match e {
+            ListenerCreateError::ExceedsMaxSupportedListeners => {
+                let mut nodes = Vec::new();
+                events.dynamic_config().list_listeners(|d| {
+                    nodes.push(d.node_id);
+                    CallbackProgression::Continue
+                });
+                ClientError::PortLimit {
+                    service: self.names.estimate_events.as_str().to_string(),
+                    what: "listeners",
+                    max: events.static_config().max_listeners(),
+                    holders: describe_nodes(&nodes),
+                }
+            }
+            other => port_err(&self.names.estimate_events, format!("listener: {other:?}")),
+        })?;
         let status_sub = status
             .subscriber_builder()
             .buffer_size(STATUS_SUBSCRIBER_BUFFER.max(qos::STATUS_HISTORY))
             .history_request(qos::STATUS_HISTORY)
             .create()
-            .map_err(|e| port_err(&self.names.status, format!("subscriber: {e:?}")))?;
+            .map_err(|e| subscriber_err(&self.names.status, e, subscriber_nodes(&status)))?;
         Ok(Some(Ports {
             estimates,
             estimate_sub,
@@ -670,6 +712,63 @@ impl Client {
             status_sub,
         }))
     }
+}
+
+/// The nodes of a service's subscribers (one entry per subscriber).
+/// The nodes of a service's subscribers (one entry per subscriber), and the service's
+/// limit.
+fn subscriber_nodes<T: std::fmt::Debug + ZeroCopySend>(
+    factory: &publish_subscribe::PortFactory<ipc::Service, T, ()>,
+) -> (Vec<iceoryx2::identifiers::UniqueNodeId>, usize) {
+    let mut nodes = Vec::new();
+    factory.dynamic_config().list_subscribers(|d| {
+        nodes.push(d.node_id);
+        CallbackProgression::Continue
+    });
+    (nodes, factory.static_config().max_subscribers())
+}
+
+/// `` `name` pid N ×k, ... `` from iceoryx2's node list (the pid is part of the node id,
+/// so it is known even for a node that is no longer listed).
+fn describe_nodes(ids: &[iceoryx2::identifiers::UniqueNodeId]) -> String {
+    let mut names: Vec<(iceoryx2::identifiers::UniqueNodeId, String)> = Vec::new();
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        let id = *state.node_id();
+        if ids.contains(&id) {
+            let name = match &state {
+                NodeState::Alive(v) => v.details().as_ref().map(|d| d.name().to_string()),
+                NodeState::Dead(v) => v.details().as_ref().map(|d| format!("{} (dead)", d.name())),
+                _ => None,
+            };
+            names.push((id, name.unwrap_or_else(|| "?".into())));
+        }
+        CallbackProgression::Continue
+    });
+    let mut out: Vec<(String, usize)> = Vec::new();
+    for id in ids {
+        let pid = id
+            .pid::<ipc::Service>()
+            .map_or_else(|_| "?".to_string(), |p| p.value().to_string());
+        let name = names
+            .iter()
+            .find(|(n, _)| n == id)
+            .map_or("?", |(_, name)| name.as_str());
+        let text = format!("`{name}` pid {pid}");
+        match out.iter_mut().find(|(t, _)| *t == text) {
+            Some((_, count)) => *count += 1,
+            None => out.push((text, 1)),
+        }
+    }
+    out.iter()
+        .map(|(t, n)| {
+            if *n > 1 {
+                format!("{t} ×{n}")
+            } else {
+                t.clone()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 fn refused_or_absent<E: std::fmt::Debug>(

@@ -68,7 +68,8 @@ fn error_code(e: &ClientError) -> i32 {
         ClientError::UnsafeRegistry { .. } => PMTEMP_ERR_UNSAFE_REGISTRY,
         ClientError::Iceoryx2Config { .. }
         | ClientError::Node { .. }
-        | ClientError::Open { .. } => PMTEMP_ERR_CONNECT,
+        | ClientError::Open { .. }
+        | ClientError::PortLimit { .. } => PMTEMP_ERR_CONNECT,
     }
 }
 

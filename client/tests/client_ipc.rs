@@ -494,3 +494,41 @@ fn killed_daemon_goes_stale_and_a_new_one_is_picked_up() {
     }
     assert!(!client.estimator_present());
 }
+
+#[test]
+fn a_client_beyond_the_subscriber_limit_is_refused_at_once_naming_the_holders() {
+    let ns = unique_namespace("limit");
+    let mut daemon = FakeDaemon::start(&ns, 0);
+    let mut clients: Vec<Client> = (0..pmtemp_shared::qos::ESTIMATE_MAX_SUBSCRIBERS)
+        .map(|k| {
+            Client::connect(0, &config_patient(&ns))
+                .unwrap_or_else(|e| panic!("client {k} refused: {e}"))
+        })
+        .collect();
+    let started = Instant::now();
+    let e = match Client::connect(0, &config_patient(&ns)) {
+        Ok(_) => panic!("a client beyond the limit connected"),
+        Err(e) => e,
+    };
+    let took = started.elapsed();
+    let text = e.to_string();
+    println!("refused after {took:?}: {text}");
+    assert!(
+        matches!(e, ClientError::PortLimit { what: "subscribers", max, .. } if max == pmtemp_shared::qos::ESTIMATE_MAX_SUBSCRIBERS),
+        "{e:?}"
+    );
+    let me = format!(
+        "`pmtemp-client` pid {} ×{}",
+        std::process::id(),
+        clients.len()
+    );
+    assert!(text.contains(&me), "`{me}` missing: {text}");
+    assert!(text.contains("Stop a client"), "{text}");
+    assert!(took < Duration::from_secs(2), "refused only after {took:?}");
+    // The clients that got in are unaffected.
+    let e = daemon.publish_valid(70.0);
+    assert_eq!(clients[0].latest(), Reading::Fresh(e));
+    // One leaves: the next one gets in.
+    clients.pop();
+    assert!(Client::connect(0, &config_patient(&ns)).is_ok());
+}

@@ -31,7 +31,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use iceoryx2::prelude::{CallbackProgression, PayloadHeader, SignalHandlingMode, WaitSetBuilder};
+use iceoryx2::prelude::{
+    CallbackProgression, PayloadHeader, PortFactory, SignalHandlingMode, WaitSetBuilder,
+};
 use pmtemp_shared::{ServiceNames, TemperatureEstimate};
 
 use crate::ipc::{self, Svc, now_ns};
@@ -100,6 +102,13 @@ enum EstimateOutput {
     Iceoryx2 {
         publisher: ipc::EstimatePublisher,
         events: ipc::EventNotifier,
+        /// After the ports that belong to it (drop order); watched for a full subscriber
+        /// table, which refuses further clients.
+        service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+            Svc,
+            TemperatureEstimate,
+            (),
+        >,
     },
     /// Subscribers connect to this hub.
     Uds(uds::Hub),
@@ -116,6 +125,7 @@ struct DrivePorts {
     publish_errors: u64,
     /// The producer's schedule, followed for the adaptive wait strategy.
     cadence: Option<wait::Cadence>,
+    estimates_full: bool,
 }
 
 impl DrivePorts {
@@ -147,10 +157,10 @@ impl DrivePorts {
                 let output = EstimateOutput::Iceoryx2 {
                     publisher: ipc::estimate_publisher(&estimates)?,
                     events: ipc::notifier(&estimate_events)?,
+                    service: estimates,
                 };
                 services.push(Box::new(samples));
                 services.push(Box::new(sample_events));
-                services.push(Box::new(estimates));
                 services.push(Box::new(estimate_events));
                 (input, output)
             }
@@ -173,7 +183,43 @@ impl DrivePorts {
             _services: services,
             publish_errors: 0,
             cadence: None,
+            estimates_full: false,
         })
+    }
+
+    /// Logs when the estimates service's subscriber table fills up (from then on every
+    /// further client is refused, and only the client learns it otherwise) and when it
+    /// has room again.
+    fn watch_subscriber_limit(&mut self) {
+        let EstimateOutput::Iceoryx2 { service, .. } = &self.output else {
+            return;
+        };
+        let dynamic = service.dynamic_config();
+        let max = service.static_config().max_subscribers();
+        let n = dynamic.number_of_subscribers();
+        let full = n >= max;
+        if full && !self.estimates_full {
+            let mut nodes = Vec::new();
+            dynamic.list_subscribers(|d| {
+                nodes.push(d.node_id);
+                CallbackProgression::Continue
+            });
+            let holders: Vec<String> = nodes.iter().map(ipc::describe_node).collect();
+            tracing::warn!(
+                "drive {}: {} has all {max} subscriber slots taken ({}): further clients are \
+                 refused until one leaves",
+                self.id,
+                service.name().as_str(),
+                holders.join(", ")
+            );
+        } else if !full && self.estimates_full {
+            tracing::info!(
+                "drive {}: {} has room for clients again ({n} of {max} subscribers)",
+                self.id,
+                service.name().as_str()
+            );
+        }
+        self.estimates_full = full;
     }
 
     fn publish_estimate(&mut self, pipeline: &mut Pipeline, mut e: TemperatureEstimate) {
@@ -571,6 +617,7 @@ impl Daemon<'_> {
                     if let Some(p) = self.pipelines.get(&port.id) {
                         port.publish_status(p, now);
                     }
+                    port.watch_subscriber_limit();
                 }
                 next_status += status_period_ns;
                 if next_status <= now {
