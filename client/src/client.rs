@@ -109,13 +109,21 @@ pub enum ClientError {
     Iceoryx2Config { path: String, detail: String },
     #[error("cannot create the iceoryx2 node: {detail}")]
     Node { detail: String },
+    /// `holders` names the nodes registered at the service (name and pid): without a
+    /// `pmtemp-serve` among them, another program created it, not the daemon.
     #[error(
-        "service {service} exists but does not match this client ({detail}); the daemon was \
-         probably built with another message layout (this client has LAYOUT_VERSION \
-         {LAYOUT_VERSION}) or other service settings; run daemon and client from the same \
+        "service {service} exists but does not match this client ({detail}); it is held by \
+         {holders}. Without `pmtemp-serve` among them another program created it with other \
+         settings (stop it; the daemon then takes the service over); otherwise the daemon \
+         was built with another message layout (this client has LAYOUT_VERSION \
+         {LAYOUT_VERSION}) or other service settings: run daemon and client from the same \
          pmtemp release"
     )]
-    Incompatible { service: String, detail: String },
+    Incompatible {
+        service: String,
+        detail: String,
+        holders: String,
+    },
     #[error(
         "no permission to open service {service}; run as the daemon's user or as a member of \
          its group"
@@ -632,7 +640,14 @@ impl Client {
             .open()
         {
             Ok(f) => f,
-            Err(e) => return refused_or_absent(&self.names.estimates, pubsub_open_kind(e), e),
+            Err(e) => {
+                return self.refused_or_absent(
+                    &self.names.estimates,
+                    MessagingPattern::PublishSubscribe,
+                    pubsub_open_kind(e),
+                    e,
+                );
+            }
         };
         let events = match self
             .node
@@ -642,7 +657,12 @@ impl Client {
         {
             Ok(f) => f,
             Err(e) => {
-                return refused_or_absent(&self.names.estimate_events, event_open_kind(e), e);
+                return self.refused_or_absent(
+                    &self.names.estimate_events,
+                    MessagingPattern::Event,
+                    event_open_kind(e),
+                    e,
+                );
             }
         };
         let status = match self
@@ -654,7 +674,14 @@ impl Client {
             .open()
         {
             Ok(f) => f,
-            Err(e) => return refused_or_absent(&self.names.status, pubsub_open_kind(e), e),
+            Err(e) => {
+                return self.refused_or_absent(
+                    &self.names.status,
+                    MessagingPattern::PublishSubscribe,
+                    pubsub_open_kind(e),
+                    e,
+                );
+            }
         };
         let port_err = |service: &ServiceName, detail: String| ClientError::Open {
             service: service.as_str().to_string(),
@@ -714,6 +741,52 @@ impl Client {
     }
 }
 
+impl Client {
+    fn refused_or_absent<E: std::fmt::Debug>(
+        &self,
+        service: &ServiceName,
+        pattern: MessagingPattern,
+        kind: ServiceOpenKind,
+        e: E,
+    ) -> Result<Option<Ports>, ClientError> {
+        let detail = format!("{e:?}");
+        Err(match kind {
+            ServiceOpenKind::Absent => return Ok(None),
+            ServiceOpenKind::Incompatible => ClientError::Incompatible {
+                service: service.as_str().to_string(),
+                detail,
+                holders: self.service_holders(service, pattern),
+            },
+            ServiceOpenKind::Permission => ClientError::Permission {
+                service: service.as_str().to_string(),
+            },
+            ServiceOpenKind::Other => ClientError::Open {
+                service: service.as_str().to_string(),
+                detail,
+            },
+        })
+    }
+
+    /// The nodes registered at a service (see [`describe_nodes`]).
+    fn service_holders(&self, service: &ServiceName, pattern: MessagingPattern) -> String {
+        match ipc::Service::details(service, self.node.config(), pattern) {
+            Ok(Some(details)) => {
+                let ids: Vec<_> = details
+                    .dynamic_details
+                    .map(|d| d.nodes.iter().map(|n| *n.node_id()).collect())
+                    .unwrap_or_default();
+                if ids.is_empty() {
+                    "no node".into()
+                } else {
+                    describe_nodes(&ids)
+                }
+            }
+            Ok(None) => "nobody (removed meanwhile)".into(),
+            Err(e) => format!("unknown nodes ({e:?})"),
+        }
+    }
+}
+
 /// The nodes of a service's subscribers (one entry per subscriber).
 /// The nodes of a service's subscribers (one entry per subscriber), and the service's
 /// limit.
@@ -769,19 +842,4 @@ fn describe_nodes(ids: &[iceoryx2::identifiers::UniqueNodeId]) -> String {
         })
         .collect::<Vec<_>>()
         .join(", ")
-}
-
-fn refused_or_absent<E: std::fmt::Debug>(
-    service: &ServiceName,
-    kind: ServiceOpenKind,
-    e: E,
-) -> Result<Option<Ports>, ClientError> {
-    let service = service.as_str().to_string();
-    let detail = format!("{e:?}");
-    Err(match kind {
-        ServiceOpenKind::Absent => return Ok(None),
-        ServiceOpenKind::Incompatible => ClientError::Incompatible { service, detail },
-        ServiceOpenKind::Permission => ClientError::Permission { service },
-        ServiceOpenKind::Other => ClientError::Open { service, detail },
-    })
 }

@@ -238,7 +238,73 @@ pub fn event_service(node: &Node<Svc>, name: &str) -> Result<EventFactory<Svc>> 
         .max_listeners(qos::EVENT_MAX_LISTENERS)
         .max_nodes(qos::EVENT_MAX_NODES)
         .open_or_create()
-        .with_context(|| open_hint(name))
+        .map_err(|e| {
+            use iceoryx2::service::builder::event::{
+                EventOpenError as Open, EventOpenOrCreateError as OpenOrCreate,
+            };
+            match e {
+                OpenOrCreate::EventOpenError(
+                    Open::IncompatibleAttributes
+                    | Open::DoesNotSupportRequestedAmountOfNotifiers
+                    | Open::DoesNotSupportRequestedAmountOfListeners
+                    | Open::DoesNotSupportRequestedMaxEventId
+                    | Open::DoesNotSupportRequestedAmountOfNodes
+                    | Open::ExceedsMaxNumberOfNodes,
+                ) => ServiceBlocked::new(name, MessagingPattern::Event, &e).into(),
+                e => anyhow::Error::new(e).context(open_hint(name)),
+            }
+        })
+}
+
+/// A pmtemp service exists with settings that do not fit pmtemp's (`qos`): another
+/// program created it first (a consumer calling `open_or_create()` with iceoryx2's
+/// defaults, say), or it has no room left for this process. It stays so while the
+/// processes holding it run; once they are gone iceoryx2 removes it (or the dead-node
+/// cleanup does) and pmtemp creates it properly, so the daemon waits and retries instead
+/// of exiting.
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "iceoryx2 service `{service}` exists with settings pmtemp cannot use ({detail}); held by \
+     {holders}. Stop that process or make it open the service instead of creating it \
+     (settings in pmtemp_shared::qos); pmtemp takes the service over once it is gone"
+)]
+pub struct ServiceBlocked {
+    pub service: String,
+    pub detail: String,
+    /// The nodes registered at the service, `` `name` pid N `` each.
+    pub holders: String,
+}
+
+impl ServiceBlocked {
+    fn new(service: &str, pattern: MessagingPattern, detail: &dyn std::fmt::Debug) -> Self {
+        Self {
+            service: service.to_string(),
+            detail: format!("{detail:?}"),
+            holders: service_holders(service, pattern),
+        }
+    }
+}
+
+/// The nodes registered at a service, from iceoryx2's service details.
+pub fn service_holders(service: &str, pattern: MessagingPattern) -> String {
+    let Ok(name) = ServiceName::new(service) else {
+        return "?".into();
+    };
+    match Svc::details(&name, Config::global_config(), pattern) {
+        Ok(Some(details)) => {
+            let nodes: Vec<String> = details
+                .dynamic_details
+                .map(|d| d.nodes.iter().map(|n| describe_node(n.node_id())).collect())
+                .unwrap_or_default();
+            if nodes.is_empty() {
+                "no node any more (it is being removed)".into()
+            } else {
+                nodes.join(", ")
+            }
+        }
+        Ok(None) => "nobody (it was removed meanwhile)".into(),
+        Err(e) => format!("unknown nodes ({e:?})"),
+    }
 }
 
 /// A publish-subscribe service that cannot be opened. A different message type is named
@@ -251,6 +317,20 @@ fn pubsub_open_error<T: ZeroCopySend>(
     use iceoryx2::service::builder::publish_subscribe::{
         PublishSubscribeOpenError as Open, PublishSubscribeOpenOrCreateError as OpenOrCreate,
     };
+    if let OpenOrCreate::PublishSubscribeOpenError(
+        Open::IncompatibleAttributes
+        | Open::DoesNotSupportRequestedMinBufferSize
+        | Open::DoesNotSupportRequestedMinHistorySize
+        | Open::DoesNotSupportRequestedMinSubscriberBorrowedSamples
+        | Open::DoesNotSupportRequestedAmountOfPublishers
+        | Open::DoesNotSupportRequestedAmountOfSubscribers
+        | Open::DoesNotSupportRequestedAmountOfNodes
+        | Open::IncompatibleOverflowBehavior
+        | Open::ExceedsMaxNumberOfNodes,
+    ) = e
+    {
+        return ServiceBlocked::new(name, MessagingPattern::PublishSubscribe, &e).into();
+    }
     if let OpenOrCreate::PublishSubscribeOpenError(Open::IncompatibleTypes) = e {
         // SAFETY: `type_name` is unsafe to implement, not to call.
         let ours = unsafe { <T as ZeroCopySend>::type_name() };

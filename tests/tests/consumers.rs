@@ -2,14 +2,23 @@
 //! drive's estimates is taken, the next client is refused at once with an error that
 //! names the limit and the nodes holding the slots, and the daemon logs that the table is
 //! full (and when it has room again).
+//!
+//! And the daemon cannot be kept down by a consumer (issue 15): a program that creates a
+//! drive's estimates service with iceoryx2's default settings (`open_or_create()`) before
+//! the daemon starts does not make `pmtemp serve` exit; the daemon names the node holding
+//! the service and what to do, keeps retrying, and serves as soon as that node is gone.
+//! A client meanwhile is told who holds the service, not that the daemon is of another
+//! release.
 
 mod faults_support;
 
 use std::time::{Duration, Instant};
 
 use faults_support::{serve, write_daemon_config};
+use iceoryx2::prelude::*;
 use pmtemp_client::{Client, ClientConfig, ClientError};
-use pmtemp_shared::qos;
+use pmtemp_service::ipc;
+use pmtemp_shared::{ServiceNames, TemperatureEstimate, qos};
 use pmtemp_tests::{Observer, unique_namespace};
 
 fn wait_for_log(daemon: &pmtemp_tests::Proc, needle: &str) -> bool {
@@ -65,6 +74,68 @@ fn a_client_beyond_the_limit_is_refused_at_once_and_the_daemon_logs_the_full_tab
         "{}",
         daemon.output()
     );
+    assert!(Client::connect(0, &cfg).is_ok());
+    daemon.terminate(Duration::from_secs(10));
+}
+
+#[test]
+fn a_consumer_creating_the_estimates_service_first_does_not_keep_the_daemon_down() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = unique_namespace("squat");
+    let names = ServiceNames::new(&ns, 0);
+    let squatter = NodeBuilder::new()
+        .name(&NodeName::new("pmtemp-test-squatter").unwrap())
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Svc>()
+        .unwrap();
+    let squatted = squatter
+        .service_builder(&ServiceName::new(&names.estimates).unwrap())
+        .publish_subscribe::<TemperatureEstimate>()
+        .open_or_create()
+        .unwrap();
+    let squatter_sub = squatted.subscriber_builder().create().unwrap();
+
+    let config = write_daemon_config(dir.path(), &ns, "builtin", "", "");
+    let mut daemon = serve(dir.path(), "daemon", &config, false);
+    let me = format!("`pmtemp-test-squatter` pid {}", std::process::id());
+    assert!(
+        wait_for_log(&daemon, &me),
+        "the daemon does not name the holder\n{}",
+        daemon.output()
+    );
+    let log = daemon.stderr();
+    assert!(
+        log.contains("DoesNotSupportRequestedAmountOfSubscribers")
+            && log.contains("Stop that process"),
+        "{log}"
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    assert!(
+        daemon.try_status().is_none(),
+        "the daemon exited\n{}",
+        daemon.output()
+    );
+    let cfg = ClientConfig {
+        namespace: ns.clone(),
+        ..Default::default()
+    };
+    let e = match Client::connect(0, &cfg) {
+        Ok(_) => panic!("the client opened the squatted service"),
+        Err(e) => e,
+    };
+    println!("client: {e}");
+    assert!(matches!(e, ClientError::Incompatible { .. }), "{e:?}");
+    assert!(e.to_string().contains(&me), "{e}");
+
+    // The squatter goes: the daemon creates the service properly and serves.
+    let gone = Instant::now();
+    drop(squatter_sub);
+    drop(squatted);
+    drop(squatter);
+    let mut obs = Observer::new(&ns, 0, false);
+    obs.wait_daemon(&mut daemon, Duration::from_secs(20));
+    println!("serving {:?} after the squatter left", gone.elapsed());
+    assert!(wait_for_log(&daemon, "the blocking service is gone"));
     assert!(Client::connect(0, &cfg).is_ok());
     daemon.terminate(Duration::from_secs(10));
 }

@@ -76,6 +76,10 @@ type Pipeline = DrivePipeline<pmtemp_tables::Estimator>;
 /// runs again; a backlog is worked off over several passes without waiting in between.
 const DRAIN_BATCH: usize = 1024;
 
+/// How often the daemon tries again to open services another process holds with
+/// unusable settings ([`ipc::ServiceBlocked`]).
+const BLOCKED_RETRY: Duration = Duration::from_secs(1);
+
 /// Adaptive wait: a sleep shorter than this is not worth a system call; poll instead.
 const MIN_SLEEP_NS: u64 = 2_000;
 
@@ -461,10 +465,11 @@ pub fn run_with_transport(
     ipc::minimise_timer_slack();
 
     let mut rt_applied = false;
+    let mut blocked_since: Option<std::time::Instant> = None;
     loop {
         let node = ipc::create_node("pmtemp-serve")?;
         let event = daemon.config.wait == WaitStrategy::Event;
-        let mut ports = daemon
+        let opened = daemon
             .config
             .drives
             .iter()
@@ -477,7 +482,40 @@ pub fn run_with_transport(
                     daemon.transport,
                 )
             })
-            .collect::<Result<Vec<_>>>()?;
+            .collect::<Result<Vec<_>>>();
+        let mut ports = match opened {
+            Ok(p) => p,
+            Err(e) if e.downcast_ref::<ipc::ServiceBlocked>().is_some() => {
+                // Another process holds a service with unusable settings. Exiting would
+                // let any consumer keep the daemon down; wait for it to go instead. The
+                // node is dropped and made anew per attempt, so that its dead-node cleanup
+                // also frees services a killed holder left behind.
+                let since = *blocked_since.get_or_insert_with(std::time::Instant::now);
+                tracing::error!(
+                    "{e:#}; nothing is estimated until then, retrying every {} ms (blocked \
+                     for {:.0} s)",
+                    BLOCKED_RETRY.as_millis(),
+                    since.elapsed().as_secs_f64()
+                );
+                drop(node);
+                let until = std::time::Instant::now() + BLOCKED_RETRY;
+                while std::time::Instant::now() < until {
+                    if signals.stopping() {
+                        tracing::info!("stopped while waiting for the blocked service");
+                        return Ok(());
+                    }
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
+        if let Some(since) = blocked_since.take() {
+            tracing::info!(
+                "the blocking service is gone after {:.1} s; serving",
+                since.elapsed().as_secs_f64()
+            );
+        }
         if !rt_applied {
             // After the ports exist, so that locked memory covers the shared memory.
             crate::rt::apply(&daemon.config.rt);
