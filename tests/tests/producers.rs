@@ -290,3 +290,66 @@ fn two_producers_publishing_at_once_are_a_fault_naming_both_and_never_valid() {
     p1.terminate(Duration::from_secs(10));
     daemon.terminate(Duration::from_secs(10));
 }
+
+#[test]
+fn two_producers_on_the_uds_transport_are_a_fault_naming_both() {
+    let _turn = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let ns = unique_namespace("mixuds");
+    let cool = scenario(dir.path(), "cool", 60.0);
+    let hot = scenario(dir.path(), "hot", 95.0);
+    let config = write_daemon_config(dir.path(), &ns, "builtin", DAEMON_TOP, "");
+    let args: Vec<String> = [
+        "serve",
+        "--config",
+        config.to_str().unwrap(),
+        "--transport",
+        "uds",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let mut daemon = Proc::pmtemp("daemon", dir.path(), &args);
+    // Status stays on iceoryx2 with either transport.
+    let mut obs = Observer::new(&ns, 0, false);
+    obs.wait_daemon(&mut daemon, Duration::from_secs(20));
+    let uds = |name: &str, scenario: &str| {
+        Proc::pmtemp(
+            name,
+            dir.path(),
+            &producer_args(&ns, 0, scenario, &["--transport", "uds"]),
+        )
+    };
+    let mut p1 = uds("producer-1", &cool);
+    obs.wait_status(Duration::from_secs(20), |s| {
+        s.drive_state() == DriveState::Running
+    })
+    .unwrap_or_else(|| panic!("not running\n{}{}", daemon.output(), p1.output()));
+    let mut p2 = uds("producer-2", &hot);
+    let (pid1, pid2) = (p1.pid().unwrap(), p2.pid().unwrap());
+    let fault = obs
+        .wait_status(Duration::from_secs(20), |s| {
+            s.drive_state() == DriveState::Fault
+        })
+        .unwrap_or_else(|| {
+            panic!(
+                "no Fault\n{}{}{}",
+                daemon.output(),
+                p1.output(),
+                p2.output()
+            )
+        });
+    let text = fault.last_error().to_string();
+    println!("uds fault status: {text}");
+    assert!(
+        text.contains(&format!("pid {pid1}")) && text.contains(&format!("pid {pid2}")),
+        "{text}"
+    );
+    p2.terminate(Duration::from_secs(10));
+    obs.wait_status(Duration::from_secs(20), |s| {
+        s.drive_state() == DriveState::Running
+    })
+    .unwrap_or_else(|| panic!("no recovery\n{}", daemon.output()));
+    p1.terminate(Duration::from_secs(10));
+    daemon.terminate(Duration::from_secs(10));
+}

@@ -61,13 +61,13 @@ impl SampleEstimator for pmtemp_tables::Estimator {
 }
 
 /// Who published a sample: the iceoryx2 publisher id (unique on this machine, new for
-/// every producer process and every restart).
+/// every producer process and every restart), or the uds hub's serial number of the
+/// producer's connection.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct ProducerId(pub u128);
 
 impl ProducerId {
-    /// A transport that carries no publisher identity (uds); every sample is taken to come
-    /// from the same producer.
+    /// No identity known; every sample is taken to come from the same producer.
     pub const UNKNOWN: ProducerId = ProducerId(0);
 }
 

@@ -273,10 +273,19 @@ impl DrivePorts {
                 Ok(None) => Ok(None),
                 Err(e) => Err(format!("{e:?}")),
             },
-            SampleInput::Uds(hub) => hub
-                .receive()
-                .map(|s| s.map(|s| (s, ProducerId::UNKNOWN)))
-                .map_err(|e| e.to_string()),
+            SampleInput::Uds(hub) => match hub.receive_from() {
+                Ok(Some((sample, peer))) => {
+                    // Serial numbers start at 1: never UNKNOWN.
+                    let id = ProducerId(u128::from(peer.serial));
+                    if !pipeline.knows_producer(id) {
+                        let pid = peer.pid.map_or_else(|| "?".to_string(), |p| p.to_string());
+                        pipeline.name_producer(id, format!("uds peer {} pid {pid}", peer.serial));
+                    }
+                    Ok(Some((sample, id)))
+                }
+                Ok(None) => Ok(None),
+                Err(e) => Err(e.to_string()),
+            },
         }
     }
 

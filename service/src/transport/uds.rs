@@ -121,6 +121,38 @@ pub struct Peer {
     buf: Box<[u8; MAX_MESSAGE_BYTES]>,
     /// Messages that could not be decoded (skipped).
     pub bad_messages: u64,
+    /// Who connected (set for peers a [`Hub`] accepted).
+    pub info: PeerInfo,
+}
+
+/// Identity of an accepted peer: a serial number unique within its hub, and the peer
+/// process's pid (`SO_PEERCRED`), so that a receiver can tell producers apart and name
+/// them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PeerInfo {
+    pub serial: u64,
+    pub pid: Option<u32>,
+}
+
+/// The pid of the process at the other end of `fd`.
+fn peer_pid(fd: RawFd) -> Option<u32> {
+    let mut cred = libc::ucred {
+        pid: 0,
+        uid: 0,
+        gid: 0,
+    };
+    let mut len = std::mem::size_of::<libc::ucred>() as libc::socklen_t;
+    // SAFETY: `cred` is a writable ucred of `len` bytes, as SO_PEERCRED expects.
+    let rc = unsafe {
+        libc::getsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            libc::SO_PEERCRED,
+            (&mut cred as *mut libc::ucred).cast(),
+            &mut len,
+        )
+    };
+    (rc == 0 && cred.pid > 0).then_some(cred.pid as u32)
 }
 
 impl Peer {
@@ -130,6 +162,7 @@ impl Peer {
             fd,
             buf: Box::new([0; MAX_MESSAGE_BYTES]),
             bad_messages: 0,
+            info: PeerInfo::default(),
         }
     }
 
@@ -269,6 +302,7 @@ pub struct Hub {
     name: String,
     peers: Vec<Peer>,
     next_peer: usize,
+    accepted: u64,
     buf: Box<[u8; MAX_MESSAGE_BYTES]>,
 }
 
@@ -306,6 +340,7 @@ impl Hub {
             name: name.to_string(),
             peers: Vec::new(),
             next_peer: 0,
+            accepted: 0,
             buf: Box::new([0; MAX_MESSAGE_BYTES]),
         })
     }
@@ -335,8 +370,13 @@ impl Hub {
                 };
             }
             // SAFETY: accept4 returned a new descriptor that nobody else owns.
-            self.peers
-                .push(Peer::from_fd(unsafe { OwnedFd::from_raw_fd(fd) }));
+            let mut peer = Peer::from_fd(unsafe { OwnedFd::from_raw_fd(fd) });
+            self.accepted += 1;
+            peer.info = PeerInfo {
+                serial: self.accepted,
+                pid: peer_pid(fd),
+            };
+            self.peers.push(peer);
             added += 1;
         }
     }
@@ -385,11 +425,16 @@ impl Hub {
     /// The next pending message from any peer (taking peers in turn), or `None`. Peers
     /// that closed are dropped.
     pub fn receive<T: DeserializeOwned>(&mut self) -> io::Result<Option<T>> {
+        Ok(self.receive_from()?.map(|(v, _)| v))
+    }
+
+    /// [`Self::receive`], with the peer that sent the message.
+    pub fn receive_from<T: DeserializeOwned>(&mut self) -> io::Result<Option<(T, PeerInfo)>> {
         let mut tried = 0;
         while tried < self.peers.len() {
             let i = self.next_peer % self.peers.len();
             match self.peers[i].receive() {
-                Ok(Some(v)) => return Ok(Some(v)),
+                Ok(Some(v)) => return Ok(Some((v, self.peers[i].info))),
                 Ok(None) => {
                     self.next_peer = i + 1;
                     tried += 1;
