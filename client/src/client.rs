@@ -33,6 +33,7 @@
 use crate::clock::monotonic_now_ns;
 use crate::reading::Reading;
 use crate::registry::{RegistryProblem, check_registry};
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -58,7 +59,10 @@ pub struct ClientConfig {
     /// iceoryx2 service namespace; must match the daemon's (default
     /// [`DEFAULT_NAMESPACE`]).
     pub namespace: String,
-    /// An estimate older than this (by `CLOCK_MONOTONIC`) is [`Reading::Stale`].
+    /// An estimate whose data is older than this is [`Reading::Stale`]: age is
+    /// `CLOCK_MONOTONIC` now − `sample_timestamp_ns`, so a backlog the daemon publishes
+    /// after a freeze is stale however recently it was published
+    /// ([`crate::reading::data_age_at`]).
     pub max_age: Duration,
     /// How often to retry opening the services while no estimator is reachable; also
     /// the longest single sleep inside [`Client::wait_next`].
@@ -105,18 +109,40 @@ pub enum ClientError {
     Iceoryx2Config { path: String, detail: String },
     #[error("cannot create the iceoryx2 node: {detail}")]
     Node { detail: String },
+    /// `holders` names the nodes registered at the service (name and pid): without a
+    /// `pmtemp-serve` among them, another program created it, not the daemon.
     #[error(
-        "service {service} exists but does not match this client ({detail}); the daemon was \
-         probably built with another message layout (this client has LAYOUT_VERSION \
-         {LAYOUT_VERSION}) or other service settings; run daemon and client from the same \
+        "service {service} exists but does not match this client ({detail}); it is held by \
+         {holders}. Without `pmtemp-serve` among them another program created it with other \
+         settings (stop it; the daemon then takes the service over); otherwise the daemon \
+         was built with another message layout (this client has LAYOUT_VERSION \
+         {LAYOUT_VERSION}) or other service settings: run daemon and client from the same \
          pmtemp release"
     )]
-    Incompatible { service: String, detail: String },
+    Incompatible {
+        service: String,
+        detail: String,
+        holders: String,
+    },
     #[error(
         "no permission to open service {service}; run as the daemon's user or as a member of \
          its group"
     )]
     Permission { service: String },
+    /// The service has no room for this client's port: every subscriber (or listener)
+    /// slot is taken. Retrying does not help while they are held; `holders` names the
+    /// nodes (name and pid) that hold them.
+    #[error(
+        "service {service} already has its maximum of {max} {what} ({holders}); this client \
+         is refused. Stop a client or watcher that is not needed (listed above by node and \
+         pid), or raise the limit in pmtemp_shared::qos and rebuild every pmtemp program"
+    )]
+    PortLimit {
+        service: String,
+        what: &'static str,
+        max: usize,
+        holders: String,
+    },
     #[error("cannot open service {service}: {detail}")]
     Open { service: String, detail: String },
     /// The iceoryx2 registry directory `dir` (root, service or node directory of the
@@ -614,7 +640,14 @@ impl Client {
             .open()
         {
             Ok(f) => f,
-            Err(e) => return refused_or_absent(&self.names.estimates, pubsub_open_kind(e), e),
+            Err(e) => {
+                return self.refused_or_absent(
+                    &self.names.estimates,
+                    MessagingPattern::PublishSubscribe,
+                    pubsub_open_kind(e),
+                    e,
+                );
+            }
         };
         let events = match self
             .node
@@ -624,7 +657,12 @@ impl Client {
         {
             Ok(f) => f,
             Err(e) => {
-                return refused_or_absent(&self.names.estimate_events, event_open_kind(e), e);
+                return self.refused_or_absent(
+                    &self.names.estimate_events,
+                    MessagingPattern::Event,
+                    event_open_kind(e),
+                    e,
+                );
             }
         };
         let status = match self
@@ -636,28 +674,62 @@ impl Client {
             .open()
         {
             Ok(f) => f,
-            Err(e) => return refused_or_absent(&self.names.status, pubsub_open_kind(e), e),
+            Err(e) => {
+                return self.refused_or_absent(
+                    &self.names.status,
+                    MessagingPattern::PublishSubscribe,
+                    pubsub_open_kind(e),
+                    e,
+                );
+            }
         };
         let port_err = |service: &ServiceName, detail: String| ClientError::Open {
             service: service.as_str().to_string(),
             detail,
+        };
+        use iceoryx2::port::listener::ListenerCreateError;
+        use iceoryx2::port::subscriber::SubscriberCreateError;
+        let subscriber_err = |service: &ServiceName,
+                              e: SubscriberCreateError,
+                              (nodes, max): (Vec<_>, usize)| {
+            match e {
+                SubscriberCreateError::ExceedsMaxSupportedSubscribers => ClientError::PortLimit {
+                    service: service.as_str().to_string(),
+                    what: "subscribers",
+                    max,
+                    holders: describe_nodes(&nodes),
+                },
+                other => port_err(service, format!("subscriber: {other:?}")),
+            }
         };
         let estimate_sub = estimates
             .subscriber_builder()
             .buffer_size(ESTIMATE_SUBSCRIBER_BUFFER.max(qos::ESTIMATE_HISTORY))
             .history_request(qos::ESTIMATE_HISTORY)
             .create()
-            .map_err(|e| port_err(&self.names.estimates, format!("subscriber: {e:?}")))?;
-        let listener = events
-            .listener_builder()
-            .create()
-            .map_err(|e| port_err(&self.names.estimate_events, format!("listener: {e:?}")))?;
+            .map_err(|e| subscriber_err(&self.names.estimates, e, subscriber_nodes(&estimates)))?;
+        let listener = events.listener_builder().create().map_err(|e| match e {
+            ListenerCreateError::ExceedsMaxSupportedListeners => {
+                let mut nodes = Vec::new();
+                events.dynamic_config().list_listeners(|d| {
+                    nodes.push(d.node_id);
+                    CallbackProgression::Continue
+                });
+                ClientError::PortLimit {
+                    service: self.names.estimate_events.as_str().to_string(),
+                    what: "listeners",
+                    max: events.static_config().max_listeners(),
+                    holders: describe_nodes(&nodes),
+                }
+            }
+            other => port_err(&self.names.estimate_events, format!("listener: {other:?}")),
+        })?;
         let status_sub = status
             .subscriber_builder()
             .buffer_size(STATUS_SUBSCRIBER_BUFFER.max(qos::STATUS_HISTORY))
             .history_request(qos::STATUS_HISTORY)
             .create()
-            .map_err(|e| port_err(&self.names.status, format!("subscriber: {e:?}")))?;
+            .map_err(|e| subscriber_err(&self.names.status, e, subscriber_nodes(&status)))?;
         Ok(Some(Ports {
             estimates,
             estimate_sub,
@@ -669,17 +741,105 @@ impl Client {
     }
 }
 
-fn refused_or_absent<E: std::fmt::Debug>(
-    service: &ServiceName,
-    kind: ServiceOpenKind,
-    e: E,
-) -> Result<Option<Ports>, ClientError> {
-    let service = service.as_str().to_string();
-    let detail = format!("{e:?}");
-    Err(match kind {
-        ServiceOpenKind::Absent => return Ok(None),
-        ServiceOpenKind::Incompatible => ClientError::Incompatible { service, detail },
-        ServiceOpenKind::Permission => ClientError::Permission { service },
-        ServiceOpenKind::Other => ClientError::Open { service, detail },
-    })
+impl Client {
+    fn refused_or_absent<E: std::fmt::Debug>(
+        &self,
+        service: &ServiceName,
+        pattern: MessagingPattern,
+        kind: ServiceOpenKind,
+        e: E,
+    ) -> Result<Option<Ports>, ClientError> {
+        let detail = format!("{e:?}");
+        Err(match kind {
+            ServiceOpenKind::Absent => return Ok(None),
+            ServiceOpenKind::Incompatible => ClientError::Incompatible {
+                service: service.as_str().to_string(),
+                detail,
+                holders: self.service_holders(service, pattern),
+            },
+            ServiceOpenKind::Permission => ClientError::Permission {
+                service: service.as_str().to_string(),
+            },
+            ServiceOpenKind::Other => ClientError::Open {
+                service: service.as_str().to_string(),
+                detail,
+            },
+        })
+    }
+
+    /// The nodes registered at a service (see [`describe_nodes`]).
+    fn service_holders(&self, service: &ServiceName, pattern: MessagingPattern) -> String {
+        match ipc::Service::details(service, self.node.config(), pattern) {
+            Ok(Some(details)) => {
+                let ids: Vec<_> = details
+                    .dynamic_details
+                    .map(|d| d.nodes.iter().map(|n| *n.node_id()).collect())
+                    .unwrap_or_default();
+                if ids.is_empty() {
+                    "no node".into()
+                } else {
+                    describe_nodes(&ids)
+                }
+            }
+            Ok(None) => "nobody (removed meanwhile)".into(),
+            Err(e) => format!("unknown nodes ({e:?})"),
+        }
+    }
+}
+
+/// The nodes of a service's subscribers (one entry per subscriber).
+/// The nodes of a service's subscribers (one entry per subscriber), and the service's
+/// limit.
+fn subscriber_nodes<T: std::fmt::Debug + ZeroCopySend>(
+    factory: &publish_subscribe::PortFactory<ipc::Service, T, ()>,
+) -> (Vec<iceoryx2::identifiers::UniqueNodeId>, usize) {
+    let mut nodes = Vec::new();
+    factory.dynamic_config().list_subscribers(|d| {
+        nodes.push(d.node_id);
+        CallbackProgression::Continue
+    });
+    (nodes, factory.static_config().max_subscribers())
+}
+
+/// `` `name` pid N ×k, ... `` from iceoryx2's node list (the pid is part of the node id,
+/// so it is known even for a node that is no longer listed).
+fn describe_nodes(ids: &[iceoryx2::identifiers::UniqueNodeId]) -> String {
+    let mut names: Vec<(iceoryx2::identifiers::UniqueNodeId, String)> = Vec::new();
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        let id = *state.node_id();
+        if ids.contains(&id) {
+            let name = match &state {
+                NodeState::Alive(v) => v.details().as_ref().map(|d| d.name().to_string()),
+                NodeState::Dead(v) => v.details().as_ref().map(|d| format!("{} (dead)", d.name())),
+                _ => None,
+            };
+            names.push((id, name.unwrap_or_else(|| "?".into())));
+        }
+        CallbackProgression::Continue
+    });
+    let mut out: Vec<(String, usize)> = Vec::new();
+    for id in ids {
+        let pid = id
+            .pid::<ipc::Service>()
+            .map_or_else(|_| "?".to_string(), |p| p.value().to_string());
+        let name = names
+            .iter()
+            .find(|(n, _)| n == id)
+            .map_or("?", |(_, name)| name.as_str());
+        let text = format!("`{name}` pid {pid}");
+        match out.iter_mut().find(|(t, _)| *t == text) {
+            Some((_, count)) => *count += 1,
+            None => out.push((text, 1)),
+        }
+    }
+    out.iter()
+        .map(|(t, n)| {
+            if *n > 1 {
+                format!("{t} ×{n}")
+            } else {
+                t.clone()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
 }

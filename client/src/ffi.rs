@@ -68,7 +68,8 @@ fn error_code(e: &ClientError) -> i32 {
         ClientError::UnsafeRegistry { .. } => PMTEMP_ERR_UNSAFE_REGISTRY,
         ClientError::Iceoryx2Config { .. }
         | ClientError::Node { .. }
-        | ClientError::Open { .. } => PMTEMP_ERR_CONNECT,
+        | ClientError::Open { .. }
+        | ClientError::PortLimit { .. } => PMTEMP_ERR_CONNECT,
     }
 }
 
@@ -97,10 +98,12 @@ fn fill(reading: &Reading) -> PmtempReading {
     };
     let age_ns = match reading {
         Reading::Stale { age: Some(a), .. } => u64::try_from(a.as_nanos()).unwrap_or(u64::MAX - 1),
-        Reading::Fresh(e) | Reading::Invalid(e) => crate::clock::age_of(e.publish_timestamp_ns)
-            .map_or(PMTEMP_AGE_UNKNOWN, |a| {
-                u64::try_from(a.as_nanos()).unwrap_or(u64::MAX - 1)
-            }),
+        Reading::Fresh(e) | Reading::Invalid(e) => {
+            crate::reading::data_age_at(e, crate::clock::monotonic_now_ns())
+                .map_or(PMTEMP_AGE_UNKNOWN, |a| {
+                    u64::try_from(a.as_nanos()).unwrap_or(u64::MAX - 1)
+                })
+        }
         _ => PMTEMP_AGE_UNKNOWN,
     };
     match reading.estimate() {

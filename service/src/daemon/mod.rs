@@ -31,13 +31,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
+use iceoryx2::prelude::{
+    CallbackProgression, PayloadHeader, PortFactory, SignalHandlingMode, WaitSetBuilder,
+};
 use pmtemp_shared::{ServiceNames, TemperatureEstimate};
 
 use crate::ipc::{self, Svc, now_ns};
 use crate::transport::{Transport, uds};
 use config::{Config, LoadedDrive, WaitStrategy};
-use drive::{DrivePipeline, DriveSettings};
+use drive::{DrivePipeline, DriveSettings, ProducerId};
 
 /// Flags set by the signal handlers.
 #[derive(Debug, Clone)]
@@ -74,6 +76,10 @@ type Pipeline = DrivePipeline<pmtemp_tables::Estimator>;
 /// runs again; a backlog is worked off over several passes without waiting in between.
 const DRAIN_BATCH: usize = 1024;
 
+/// How often the daemon tries again to open services another process holds with
+/// unusable settings ([`ipc::ServiceBlocked`]).
+const BLOCKED_RETRY: Duration = Duration::from_secs(1);
+
 /// Adaptive wait: a sleep shorter than this is not worth a system call; poll instead.
 const MIN_SLEEP_NS: u64 = 2_000;
 
@@ -100,6 +106,13 @@ enum EstimateOutput {
     Iceoryx2 {
         publisher: ipc::EstimatePublisher,
         events: ipc::EventNotifier,
+        /// After the ports that belong to it (drop order); watched for a full subscriber
+        /// table, which refuses further clients.
+        service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+            Svc,
+            TemperatureEstimate,
+            (),
+        >,
     },
     /// Subscribers connect to this hub.
     Uds(uds::Hub),
@@ -116,6 +129,7 @@ struct DrivePorts {
     publish_errors: u64,
     /// The producer's schedule, followed for the adaptive wait strategy.
     cadence: Option<wait::Cadence>,
+    estimates_full: bool,
 }
 
 impl DrivePorts {
@@ -147,10 +161,10 @@ impl DrivePorts {
                 let output = EstimateOutput::Iceoryx2 {
                     publisher: ipc::estimate_publisher(&estimates)?,
                     events: ipc::notifier(&estimate_events)?,
+                    service: estimates,
                 };
                 services.push(Box::new(samples));
                 services.push(Box::new(sample_events));
-                services.push(Box::new(estimates));
                 services.push(Box::new(estimate_events));
                 (input, output)
             }
@@ -173,7 +187,43 @@ impl DrivePorts {
             _services: services,
             publish_errors: 0,
             cadence: None,
+            estimates_full: false,
         })
+    }
+
+    /// Logs when the estimates service's subscriber table fills up (from then on every
+    /// further client is refused, and only the client learns it otherwise) and when it
+    /// has room again.
+    fn watch_subscriber_limit(&mut self) {
+        let EstimateOutput::Iceoryx2 { service, .. } = &self.output else {
+            return;
+        };
+        let dynamic = service.dynamic_config();
+        let max = service.static_config().max_subscribers();
+        let n = dynamic.number_of_subscribers();
+        let full = n >= max;
+        if full && !self.estimates_full {
+            let mut nodes = Vec::new();
+            dynamic.list_subscribers(|d| {
+                nodes.push(d.node_id);
+                CallbackProgression::Continue
+            });
+            let holders: Vec<String> = nodes.iter().map(ipc::describe_node).collect();
+            tracing::warn!(
+                "drive {}: {} has all {max} subscriber slots taken ({}): further clients are \
+                 refused until one leaves",
+                self.id,
+                service.name().as_str(),
+                holders.join(", ")
+            );
+        } else if !full && self.estimates_full {
+            tracing::info!(
+                "drive {}: {} has room for clients again ({n} of {max} subscribers)",
+                self.id,
+                service.name().as_str()
+            );
+        }
+        self.estimates_full = full;
     }
 
     fn publish_estimate(&mut self, pipeline: &mut Pipeline, mut e: TemperatureEstimate) {
@@ -204,14 +254,38 @@ impl DrivePorts {
         }
     }
 
-    fn next_sample(&mut self) -> Result<Option<pmtemp_shared::InverterSample>, String> {
+    /// The next sample, with who published it. A publisher seen for the first time is
+    /// named in `pipeline` (node name and pid, looked up once per publisher).
+    fn next_sample(
+        &mut self,
+        pipeline: &mut Pipeline,
+    ) -> Result<Option<(pmtemp_shared::InverterSample, ProducerId)>, String> {
         match &mut self.input {
             SampleInput::Iceoryx2 { subscriber, .. } => match subscriber.receive() {
-                Ok(Some(received)) => Ok(Some(*received.payload())),
+                Ok(Some(received)) => {
+                    let header = received.header();
+                    let id = ProducerId(header.publisher_id().value());
+                    if !pipeline.knows_producer(id) {
+                        pipeline.name_producer(id, ipc::describe_node(&header.node_id()));
+                    }
+                    Ok(Some((*received.payload(), id)))
+                }
                 Ok(None) => Ok(None),
                 Err(e) => Err(format!("{e:?}")),
             },
-            SampleInput::Uds(hub) => hub.receive().map_err(|e| e.to_string()),
+            SampleInput::Uds(hub) => match hub.receive_from() {
+                Ok(Some((sample, peer))) => {
+                    // Serial numbers start at 1: never UNKNOWN.
+                    let id = ProducerId(u128::from(peer.serial));
+                    if !pipeline.knows_producer(id) {
+                        let pid = peer.pid.map_or_else(|| "?".to_string(), |p| p.to_string());
+                        pipeline.name_producer(id, format!("uds peer {} pid {pid}", peer.serial));
+                    }
+                    Ok(Some((sample, id)))
+                }
+                Ok(None) => Ok(None),
+                Err(e) => Err(e.to_string()),
+            },
         }
     }
 
@@ -229,13 +303,13 @@ impl DrivePorts {
         let mut n = 0;
         let mut published = false;
         while n < DRAIN_BATCH {
-            match self.next_sample() {
-                Ok(Some(sample)) => {
+            match self.next_sample(pipeline) {
+                Ok(Some((sample, producer))) => {
                     n += 1;
                     if let Some(c) = &mut self.cadence {
                         c.observe(sample.sequence, sample.timestamp_ns);
                     }
-                    if let Some(e) = pipeline.on_sample(&sample, now_ns()) {
+                    if let Some(e) = pipeline.on_sample(&sample, producer, now_ns()) {
                         self.publish_estimate(pipeline, e);
                         published = true;
                     }
@@ -385,7 +459,7 @@ pub fn run_with_transport(
 ) -> Result<()> {
     let config = Config::load(config_path)?;
     let loaded = config::load_drives(&config, config_path)?;
-    if let Err(e) = log.set_level(&config.log_level) {
+    if let Err(e) = log.set_level(config.log_level.as_str()) {
         tracing::warn!("{e}");
     }
     let mut daemon = Daemon {
@@ -400,10 +474,11 @@ pub fn run_with_transport(
     ipc::minimise_timer_slack();
 
     let mut rt_applied = false;
+    let mut blocked_since: Option<std::time::Instant> = None;
     loop {
         let node = ipc::create_node("pmtemp-serve")?;
         let event = daemon.config.wait == WaitStrategy::Event;
-        let mut ports = daemon
+        let opened = daemon
             .config
             .drives
             .iter()
@@ -416,7 +491,40 @@ pub fn run_with_transport(
                     daemon.transport,
                 )
             })
-            .collect::<Result<Vec<_>>>()?;
+            .collect::<Result<Vec<_>>>();
+        let mut ports = match opened {
+            Ok(p) => p,
+            Err(e) if e.downcast_ref::<ipc::ServiceBlocked>().is_some() => {
+                // Another process holds a service with unusable settings. Exiting would
+                // let any consumer keep the daemon down; wait for it to go instead. The
+                // node is dropped and made anew per attempt, so that its dead-node cleanup
+                // also frees services a killed holder left behind.
+                let since = *blocked_since.get_or_insert_with(std::time::Instant::now);
+                tracing::error!(
+                    "{e:#}; nothing is estimated until then, retrying every {} ms (blocked \
+                     for {:.0} s)",
+                    BLOCKED_RETRY.as_millis(),
+                    since.elapsed().as_secs_f64()
+                );
+                drop(node);
+                let until = std::time::Instant::now() + BLOCKED_RETRY;
+                while std::time::Instant::now() < until {
+                    if signals.stopping() {
+                        tracing::info!("stopped while waiting for the blocked service");
+                        return Ok(());
+                    }
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
+        if let Some(since) = blocked_since.take() {
+            tracing::info!(
+                "the blocking service is gone after {:.1} s; serving",
+                since.elapsed().as_secs_f64()
+            );
+        }
         if !rt_applied {
             // After the ports exist, so that locked memory covers the shared memory.
             crate::rt::apply(&daemon.config.rt);
@@ -474,7 +582,7 @@ impl Daemon<'_> {
         if new_config.rt != self.config.rt {
             tracing::warn!("rt settings changed; they take effect at the next restart");
         }
-        if let Err(e) = self.log.set_level(&new_config.log_level) {
+        if let Err(e) = self.log.set_level(new_config.log_level.as_str()) {
             tracing::warn!("{e}");
         }
         let rebuild = port_layout(&new_config) != port_layout(&self.config);
@@ -556,6 +664,7 @@ impl Daemon<'_> {
                     if let Some(p) = self.pipelines.get(&port.id) {
                         port.publish_status(p, now);
                     }
+                    port.watch_subscriber_limit();
                 }
                 next_status += status_period_ns;
                 if next_status <= now {
