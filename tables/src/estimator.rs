@@ -54,13 +54,13 @@
 //!    time constant `filter_time_constant_s` that starts as a growing-window mean
 //!    (gain max(dt/(τ+dt), 1/n)), so no single noisy sample seeds it.
 //! 10. **Fusion** (`fusion = true`, the default; [`crate::fusion`]). Every
-//!    `fusion_interval_s` the usable raw values of the block are averaged into one
-//!    measurement of the magnet temperature, with the scatter of successive block
-//!    means as its variance; a Kalman filter over the thermal model of the table file
-//!    (or a random walk when there is none) predicts across the block and takes the
-//!    measurement, and the winding sensor when the drive has one. At standstill, at
-//!    low speed, in transients and across gaps the thermal model carries the estimate
-//!    alone (`PREDICTED`), and its variance grows.
+//!     `fusion_interval_s` the usable raw values of the block are averaged into one
+//!     measurement of the magnet temperature, with the scatter of successive block
+//!     means as its variance; a Kalman filter over the thermal model of the table file
+//!     (or a random walk when there is none) predicts across the block and takes the
+//!     measurement, and the winding sensor when the drive has one. At standstill, at
+//!     low speed, in transients and across gaps the thermal model carries the estimate
+//!     alone (`PREDICTED`), and its variance grows.
 //!
 //! ## What is output
 //! * `flags`: every reason that applies to this sample, and `VALID` when the output
