@@ -11,14 +11,18 @@
 //! # Output (stdout, one line each, `key=value` fields separated by single spaces)
 //!
 //! ```text
-//! PROTECTION t_ns=<CLOCK_MONOTONIC> drive=0 from=Warn level=Derate factor=0.730 t_c=133.50 reason=Rising threshold_c=130.00
-//! STATE t_ns=... drive=0 level=Derate factor=0.730 t_c=133.50 reading=fresh       (every --print-every-ms)
+//! PROTECTION t_ns=<CLOCK_MONOTONIC> drive=0 from=Warn level=Derate factor=0.730 t_c=131.50 sigma_c=1.00 t_upper_c=133.50 reason=Rising threshold_c=130.00
+//! STATE t_ns=... drive=0 level=Derate factor=0.730 t_c=131.50 sigma_c=1.00 t_upper_c=133.50 reading=fresh flags=VALID|PREDICTED  (every --print-every-ms)
 //! SUMMARY drive=0 updates=... transitions=... fresh=... invalid=... stale=... no_estimator=... max_level=Trip
 //! ```
 //!
-//! `t_c=none` when the reading is not fresh. `reason=` is always last and is one of
-//! `Rising threshold_c=X`, `Falling threshold_c=X`, `Stale age_ms=X|unknown`,
-//! `Invalid flags=NAME|NAME`, `NoEstimator`, `Recovered`, `HoldExpired held_ms=X`.
+//! `t_c` is the estimate, `sigma_c` its one-sigma uncertainty, `t_upper_c` = `t_c` +
+//! `--margin-sigmas` · `sigma_c`, the temperature compared with the thresholds; all
+//! three are `none` when the reading was not used (fail-safe). `flags=` (STATE only) are
+//! the estimate's flags, `none` without an estimate. `reason=` is always last and is one
+//! of `Rising threshold_c=X`, `Falling threshold_c=X`, `Stale age_ms=X|unknown`,
+//! `Invalid flags=NAME|NAME`, `UncertaintyTooLarge uncertainty_c=X limit_c=X`,
+//! `NoEstimator`, `Recovered`, `HoldExpired held_ms=X`.
 //! The first line is always a `PROTECTION` line (the initial state). Runs until
 //! SIGINT/SIGTERM or `--duration-s`, then prints `SUMMARY` and exits 0; exits 2 on bad
 //! arguments or when the client cannot connect.
@@ -28,7 +32,7 @@ use pmtemp_client::clock::monotonic_now_ns;
 use pmtemp_client::protection::{
     Decision, FailSafeAction, Protection, ProtectionConfig, ProtectionLevel,
 };
-use pmtemp_client::{Client, ClientConfig, Reading};
+use pmtemp_client::{Client, ClientConfig, FlagNames, Reading};
 use std::io::Write;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -52,6 +56,12 @@ struct Args {
     /// Derating factor reached at the trip threshold.
     #[arg(long, default_value_t = 0.2)]
     min_factor: f64,
+    /// The thresholds see the estimate plus this many of its one-sigma uncertainties.
+    #[arg(long, default_value_t = ProtectionConfig::DEFAULT_UNCERTAINTY_MARGIN_SIGMAS)]
+    margin_sigmas: f64,
+    /// Fail-safe when the estimate's one-sigma uncertainty exceeds this (°C).
+    #[arg(long, default_value_t = ProtectionConfig::DEFAULT_MAX_UNCERTAINTY_C)]
+    max_uncertainty_c: f64,
     /// `trip`, `derate:<factor>` or `hold:<milliseconds>`.
     #[arg(long, default_value = "trip", value_parser = parse_fail_safe)]
     fail_safe: FailSafeAction,
@@ -98,9 +108,15 @@ struct Counts {
     max_level: Option<ProtectionLevel>,
 }
 
+/// `t_c=… sigma_c=… t_upper_c=…`.
 fn fmt_t(d: &Decision) -> String {
-    d.t_c
-        .map_or_else(|| "none".to_string(), |t| format!("{t:.2}"))
+    let f = |v: Option<f64>| v.map_or_else(|| "none".to_string(), |t| format!("{t:.2}"));
+    format!(
+        "t_c={} sigma_c={} t_upper_c={}",
+        f(d.t_c),
+        f(d.uncertainty_c),
+        f(d.t_upper_c)
+    )
 }
 
 fn main() -> std::process::ExitCode {
@@ -124,6 +140,8 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
         hysteresis_c: args.hysteresis_c,
         min_derate_factor: args.min_factor,
         fail_safe: args.fail_safe,
+        uncertainty_margin_sigmas: args.margin_sigmas,
+        max_uncertainty_c: args.max_uncertainty_c,
     })?;
     let config = ClientConfig {
         namespace: args.namespace.clone(),
@@ -184,7 +202,7 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
             counts.transitions += 1;
             writeln!(
                 out,
-                "PROTECTION t_ns={} drive={drive} from={} level={} factor={:.3} t_c={} reason={}",
+                "PROTECTION t_ns={} drive={drive} from={} level={} factor={:.3} {} reason={}",
                 monotonic_now_ns(),
                 t.from,
                 decision.level,
@@ -198,12 +216,15 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
             next_print += print_every;
             writeln!(
                 out,
-                "STATE t_ns={} drive={drive} level={} factor={:.3} t_c={} reading={}",
+                "STATE t_ns={} drive={drive} level={} factor={:.3} {} reading={} flags={}",
                 monotonic_now_ns(),
                 decision.level,
                 decision.derate_factor,
                 fmt_t(&decision),
-                reading.kind()
+                reading.kind(),
+                reading
+                    .estimate()
+                    .map_or_else(|| "none".to_string(), |e| FlagNames(e.flags).to_string())
             )?;
             out.flush()?;
         }

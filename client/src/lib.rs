@@ -6,8 +6,9 @@
 //!
 //! * [`Client`]: `connect(drive, &config)`, `latest()` (never blocks), `wait_next(timeout)`
 //!   (event-driven), `status()`. See [`Reading`] for the freshness rules.
-//! * [`protection`]: warn / derate / trip thresholds with hysteresis, a derating factor,
-//!   and a fail-safe action when the reading is not fresh. Pure logic, no IPC.
+//! * [`protection`]: warn / derate / trip thresholds with hysteresis applied to the
+//!   estimate plus a margin of its uncertainty, a derating factor, and a fail-safe
+//!   action when the reading is not fresh or too uncertain. Pure logic, no IPC.
 //! * [`registry`]: `connect` refuses an iceoryx2 registry another user could plant fake
 //!   services in ([`ClientError::UnsafeRegistry`]).
 //! * [`ffi`]: the same client for C (`include/pmtemp_client.h`, `libpmtemp_client.so`).
@@ -27,6 +28,8 @@
 //!     hysteresis_c: 3.0,
 //!     min_derate_factor: 0.2,
 //!     fail_safe: FailSafeAction::Derate(0.3),
+//!     // judged: estimate + 2 sigma; fail-safe above 5 degC of uncertainty
+//!     ..ProtectionConfig::default()
 //! })?;
 //! loop {
 //!     let reading = client.wait_next(Duration::from_millis(20));

@@ -3,9 +3,24 @@
 //! Pure logic: no IPC, no clock except in [`Protection::update`], which reads
 //! `CLOCK_MONOTONIC` and calls [`Protection::update_at`].
 //!
+//! # The temperature judged
+//!
+//! The thresholds are compared with an upper bound of the magnet temperature, not with
+//! the estimate itself:
+//!
+//! ```text
+//! t = t_magnet_filtered_c + uncertainty_margin_sigmas · uncertainty_c
+//! ```
+//!
+//! `uncertainty_c` is the estimator's one-sigma uncertainty; with the default margin of
+//! 2 sigmas the drive derates when the magnet is *probably* (about 97.7 % one-sided, if
+//! the uncertainty is calibrated) below `derate_c` no more. A margin of 0 judges the
+//! estimate alone (the behaviour before the margin existed). The bound is reported as
+//! [`Decision::t_upper_c`], the estimate as [`Decision::t_c`].
+//!
 //! # Levels
 //!
-//! With a fresh temperature `t` (the filtered estimate):
+//! With a fresh, usable reading and `t` the temperature judged (above):
 //!
 //! | level | entered when | left (downwards) when | `derate_factor` |
 //! |---|---|---|---|
@@ -27,15 +42,32 @@
 //!
 //! # Fail-safe
 //!
-//! Any reading that is not [`Reading::Fresh`] (stale, invalid, no estimator) leads to
-//! level `FailSafe` with the configured [`FailSafeAction`]:
+//! The temperature counts as unknown, and the level is `FailSafe`, when
+//!
+//! * the reading is not [`Reading::Fresh`]: stale (the estimate is older than the
+//!   client's `max_age`, or the daemon flagged `STALE_INPUT`), invalid (not `VALID`,
+//!   e.g. `BAD_INPUT`, `SETTLING`, or an estimator whose own uncertainty limit was
+//!   exceeded), or no estimator ([`Reason::Stale`], [`Reason::Invalid`],
+//!   [`Reason::NoEstimator`]);
+//! * a `VALID` reading nevertheless carries `BAD_INPUT`, `STALE_INPUT` or
+//!   `OUT_OF_ORDER` (the daemon never publishes that; checked so that a reading built
+//!   by hand, e.g. through the C ABI, cannot bypass it) ([`Reason::Invalid`]);
+//! * its `uncertainty_c` exceeds `max_uncertainty_c`, or is not a finite number `>= 0`
+//!   ([`Reason::UncertaintyTooLarge`]).
+//!
+//! It is **not** fail-safe when a `VALID` estimate is also flagged `TRANSIENT`,
+//! `LOW_SPEED`, `OUT_OF_RANGE` or `PREDICTED`: with the fusion estimator the thermal
+//! model carries the value through current steps, low speed and standstill, and its
+//! growing `uncertainty_c` (in the margin above, and against `max_uncertainty_c`) is
+//! what limits how long that is trusted.
+//!
+//! While fail-safe, the configured [`FailSafeAction`] applies:
 //!
 //! * `Trip`: factor 0.0.
 //! * `Derate(f)`: factor `min(f, last fresh factor)`: going fail-safe never raises the
 //!   factor above what the last known temperature allowed (so a trip stays at 0).
 //! * `HoldLast { max_hold }`: the last fresh factor is held for `max_hold` after the last
-//!   fresh reading (for short gaps such as a drive standing still, where the estimate is
-//!   flagged low-speed); then factor 0.0, with a `HoldExpired` transition. With no fresh
+//!   fresh reading (for short gaps, e.g. a few lost estimates); then factor 0.0, with a `HoldExpired` transition. With no fresh
 //!   reading ever, there is nothing to hold: factor 0.0.
 //!
 //! A fresh reading ends fail-safe (reason `Recovered`); the level is then chosen with
@@ -51,6 +83,7 @@
 use crate::clock::monotonic_now_ns;
 use crate::flags::FlagNames;
 use crate::reading::Reading;
+use pmtemp_shared::flags;
 use std::fmt;
 use std::time::Duration;
 
@@ -76,6 +109,37 @@ pub struct ProtectionConfig {
     /// Derating factor reached at `trip_c` (0.0..=1.0); at `Trip` itself the factor is 0.
     pub min_derate_factor: f64,
     pub fail_safe: FailSafeAction,
+    /// The thresholds are compared with `t_magnet_filtered_c + uncertainty_margin_sigmas
+    /// · uncertainty_c` (finite, >= 0; default
+    /// [`ProtectionConfig::DEFAULT_UNCERTAINTY_MARGIN_SIGMAS`]; 0: the estimate alone).
+    pub uncertainty_margin_sigmas: f64,
+    /// A fresh estimate whose `uncertainty_c` (one sigma, °C) exceeds this is not used:
+    /// fail-safe with [`Reason::UncertaintyTooLarge`] (finite, > 0; default
+    /// [`ProtectionConfig::DEFAULT_MAX_UNCERTAINTY_C`], the estimator's own default limit
+    /// for `VALID`).
+    pub max_uncertainty_c: f64,
+}
+
+/// Every field that has a sensible default has it; the thresholds have none and are
+/// NaN, so [`Protection::new`] refuses a configuration that does not set them
+/// ([`ConfigError::NotFinite`] naming the field). Write
+/// `ProtectionConfig { warn_c, derate_c, trip_c, ..Default::default() }`.
+///
+/// Defaults: `hysteresis_c` 0, `min_derate_factor` 0, `fail_safe` [`FailSafeAction::Trip`],
+/// `uncertainty_margin_sigmas` 2, `max_uncertainty_c` 5 °C.
+impl Default for ProtectionConfig {
+    fn default() -> Self {
+        Self {
+            warn_c: f64::NAN,
+            derate_c: f64::NAN,
+            trip_c: f64::NAN,
+            hysteresis_c: 0.0,
+            min_derate_factor: 0.0,
+            fail_safe: FailSafeAction::Trip,
+            uncertainty_margin_sigmas: Self::DEFAULT_UNCERTAINTY_MARGIN_SIGMAS,
+            max_uncertainty_c: Self::DEFAULT_MAX_UNCERTAINTY_C,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -95,6 +159,10 @@ pub enum ConfigError {
     NegativeHysteresis(f64),
     #[error("protection config: `{field}` is {value}, it must lie in 0.0..=1.0")]
     FactorRange { field: &'static str, value: f64 },
+    #[error("protection config: `uncertainty_margin_sigmas` is {0}, it must be >= 0")]
+    NegativeMargin(f64),
+    #[error("protection config: `max_uncertainty_c` is {0}, it must be > 0")]
+    NonPositiveUncertaintyLimit(f64),
 }
 
 /// Protection level, in increasing order of severity of the thermal levels; `FailSafe`
@@ -129,15 +197,20 @@ impl fmt::Display for ProtectionLevel {
 /// Why a transition happened.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Reason {
-    /// `t_c` reached `threshold_c` (the threshold of the new level).
+    /// `t_c` reached `threshold_c` (the threshold of the new level). `t_c` here and in
+    /// `Falling` and `Recovered` is the temperature judged: estimate plus margin.
     Rising { t_c: f64, threshold_c: f64 },
     /// `t_c` fell below `threshold_c` (threshold of the level left, minus hysteresis).
     Falling { t_c: f64, threshold_c: f64 },
     /// The estimate is older than the client's `max_age` (`age: None`: not judgeable, or
     /// no estimate yet from a present estimator).
     Stale { age: Option<Duration> },
-    /// The estimator flagged the estimate not valid.
+    /// The estimator flagged the estimate not valid (or valid together with
+    /// `BAD_INPUT`, `STALE_INPUT` or `OUT_OF_ORDER`).
     Invalid { flags: u32 },
+    /// The estimate is valid, but its one-sigma `uncertainty_c` exceeds `limit_c`
+    /// (`max_uncertainty_c`), or is not a finite number >= 0.
+    UncertaintyTooLarge { uncertainty_c: f64, limit_c: f64 },
     /// No estimator publishes for the drive.
     NoEstimator,
     /// A fresh temperature is available again (or for the first time).
@@ -148,7 +221,8 @@ pub enum Reason {
 
 /// Machine-parsable: the variant name, then `key=value` fields separated by spaces (no
 /// `t_c`, which callers print with the decision), e.g. `Rising threshold_c=130.00`,
-/// `Stale age_ms=153.2`, `Stale age_ms=unknown`, `Invalid flags=LOW_SPEED|SETTLING`.
+/// `Stale age_ms=153.2`, `Stale age_ms=unknown`, `Invalid flags=LOW_SPEED|SETTLING`,
+/// `UncertaintyTooLarge uncertainty_c=7.31 limit_c=5.00`.
 impl fmt::Display for Reason {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -161,6 +235,13 @@ impl fmt::Display for Reason {
             }
             Reason::Stale { age: None } => f.write_str("Stale age_ms=unknown"),
             Reason::Invalid { flags } => write!(f, "Invalid flags={}", FlagNames(*flags)),
+            Reason::UncertaintyTooLarge {
+                uncertainty_c,
+                limit_c,
+            } => write!(
+                f,
+                "UncertaintyTooLarge uncertainty_c={uncertainty_c:.2} limit_c={limit_c:.2}"
+            ),
             Reason::NoEstimator => f.write_str("NoEstimator"),
             Reason::Recovered { .. } => f.write_str("Recovered"),
             Reason::HoldExpired { held } => {
@@ -183,9 +264,14 @@ pub struct Decision {
     pub level: ProtectionLevel,
     /// Multiply the torque (or current) limit by this; 0.0 means stop.
     pub derate_factor: f64,
-    /// The fresh temperature this decision is based on; `None` when the reading was not
-    /// fresh.
+    /// The fresh estimate (`t_magnet_filtered_c`) this decision is based on; `None`
+    /// when the reading was not used (fail-safe).
     pub t_c: Option<f64>,
+    /// Its one-sigma uncertainty (`uncertainty_c`); `None` like `t_c`.
+    pub uncertainty_c: Option<f64>,
+    /// The temperature compared with the thresholds: `t_c + uncertainty_margin_sigmas ·
+    /// uncertainty_c`; `None` like `t_c`.
+    pub t_upper_c: Option<f64>,
     pub transition: Option<Transition>,
 }
 
@@ -202,6 +288,20 @@ pub struct Protection {
     last_fresh_factor: Option<f64>,
     hold_expired: bool,
     started: bool,
+}
+
+/// Flags that make an estimate unusable even if it is also flagged `VALID`.
+const NEVER_USABLE: u32 = flags::BAD_INPUT | flags::STALE_INPUT | flags::OUT_OF_ORDER;
+
+/// A reading protection may act on; see [`ProtectionConfig::assess`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Usable {
+    /// `t_magnet_filtered_c`.
+    pub t_c: f64,
+    /// `uncertainty_c`, one sigma.
+    pub uncertainty_c: f64,
+    /// `t_c + uncertainty_margin_sigmas · uncertainty_c`: what the thresholds see.
+    pub t_upper_c: f64,
 }
 
 fn check_finite(field: &'static str, value: f64) -> Result<(), ConfigError> {
@@ -241,7 +341,50 @@ impl ProtectionConfig {
         if let FailSafeAction::Derate(f) = self.fail_safe {
             check_factor("fail_safe derate factor", f)?;
         }
+        check_finite("uncertainty_margin_sigmas", self.uncertainty_margin_sigmas)?;
+        if self.uncertainty_margin_sigmas < 0.0 {
+            return Err(ConfigError::NegativeMargin(self.uncertainty_margin_sigmas));
+        }
+        check_finite("max_uncertainty_c", self.max_uncertainty_c)?;
+        if self.max_uncertainty_c <= 0.0 {
+            return Err(ConfigError::NonPositiveUncertaintyLimit(
+                self.max_uncertainty_c,
+            ));
+        }
         Ok(())
+    }
+
+    /// Default of [`ProtectionConfig::uncertainty_margin_sigmas`].
+    pub const DEFAULT_UNCERTAINTY_MARGIN_SIGMAS: f64 = 2.0;
+    /// Default of [`ProtectionConfig::max_uncertainty_c`], °C.
+    pub const DEFAULT_MAX_UNCERTAINTY_C: f64 = 5.0;
+
+    /// What `reading` gives protection: the estimate, its uncertainty and the
+    /// temperature to judge, or why it gives nothing usable (the fail-safe reason).
+    pub fn assess(&self, reading: &Reading) -> Result<Usable, Reason> {
+        let e = match reading {
+            Reading::Fresh(e) => e,
+            Reading::Invalid(e) => return Err(Reason::Invalid { flags: e.flags }),
+            Reading::Stale { age, .. } => return Err(Reason::Stale { age: *age }),
+            Reading::NoEstimator => return Err(Reason::NoEstimator),
+        };
+        let t_c = e.t_magnet_filtered_c;
+        if !e.is_valid() || !t_c.is_finite() || e.flags & NEVER_USABLE != 0 {
+            return Err(Reason::Invalid { flags: e.flags });
+        }
+        let sigma = e.uncertainty_c;
+        // `!(sigma <= limit)` also catches NaN.
+        if !(sigma >= 0.0 && sigma <= self.max_uncertainty_c) {
+            return Err(Reason::UncertaintyTooLarge {
+                uncertainty_c: sigma,
+                limit_c: self.max_uncertainty_c,
+            });
+        }
+        Ok(Usable {
+            t_c,
+            uncertainty_c: sigma,
+            t_upper_c: t_c + self.uncertainty_margin_sigmas * sigma,
+        })
     }
 
     fn threshold(&self, level: ProtectionLevel) -> f64 {
@@ -331,12 +474,12 @@ impl Protection {
     }
 
     /// Feeds one reading, observed at `now_ns` (`CLOCK_MONOTONIC` nanoseconds; only the
-    /// `HoldLast` fail-safe uses it, to time its hold).
+    /// `HoldLast` fail-safe uses it, to time its hold). Never allocates.
     pub fn update_at(&mut self, reading: &Reading, now_ns: u64) -> Decision {
-        let fresh_t = reading.temperature_c().filter(|t| t.is_finite());
-        let (level, factor, reason) = match fresh_t {
-            Some(t) => self.fresh(t, now_ns),
-            None => self.not_fresh(reading, now_ns),
+        let assessed = self.cfg.assess(reading);
+        let (level, factor, reason) = match assessed {
+            Ok(u) => self.fresh(u.t_upper_c, now_ns),
+            Err(reason) => self.not_fresh(reason, now_ns),
         };
         let first = !self.started;
         self.started = true;
@@ -351,10 +494,13 @@ impl Protection {
             });
         self.level = level;
         self.factor = factor;
+        let usable = assessed.ok();
         Decision {
             level,
             derate_factor: factor,
-            t_c: fresh_t,
+            t_c: usable.map(|u| u.t_c),
+            uncertainty_c: usable.map(|u| u.uncertainty_c),
+            t_upper_c: usable.map(|u| u.t_upper_c),
             transition,
         }
     }
@@ -382,16 +528,7 @@ impl Protection {
         (level, factor, Some(reason))
     }
 
-    fn not_fresh(
-        &mut self,
-        reading: &Reading,
-        now_ns: u64,
-    ) -> (ProtectionLevel, f64, Option<Reason>) {
-        let reason = match reading {
-            Reading::Fresh(e) | Reading::Invalid(e) => Reason::Invalid { flags: e.flags },
-            Reading::Stale { age, .. } => Reason::Stale { age: *age },
-            Reading::NoEstimator => Reason::NoEstimator,
-        };
+    fn not_fresh(&mut self, reason: Reason, now_ns: u64) -> (ProtectionLevel, f64, Option<Reason>) {
         let factor = match self.cfg.fail_safe {
             FailSafeAction::Trip => 0.0,
             FailSafeAction::Derate(f) => self.last_fresh_factor.map_or(f, |last| last.min(f)),
@@ -438,7 +575,18 @@ mod tests {
             hysteresis_c: 5.0,
             min_derate_factor: 0.2,
             fail_safe,
+            ..ProtectionConfig::default()
         }
+    }
+
+    /// A `VALID` estimate with extra `flags` and one-sigma `sigma_c`.
+    fn fresh_with(t_c: f64, sigma_c: f64, extra: u32) -> Reading {
+        Reading::Fresh(TemperatureEstimate {
+            flags: flags::VALID | extra,
+            t_magnet_filtered_c: t_c,
+            uncertainty_c: sigma_c,
+            ..Default::default()
+        })
     }
 
     fn fresh(t_c: f64) -> Reading {
@@ -724,6 +872,252 @@ mod tests {
         );
     }
 
+    #[test]
+    fn default_config_needs_thresholds_and_has_the_documented_defaults() {
+        let d = ProtectionConfig::default();
+        assert_eq!(d.uncertainty_margin_sigmas, 2.0);
+        assert_eq!(d.max_uncertainty_c, 5.0);
+        assert_eq!(d.fail_safe, FailSafeAction::Trip);
+        assert!(matches!(
+            Protection::new(d),
+            Err(ConfigError::NotFinite {
+                field: "warn_c",
+                ..
+            })
+        ));
+        let c = ProtectionConfig {
+            warn_c: 100.0,
+            derate_c: 120.0,
+            trip_c: 140.0,
+            ..Default::default()
+        };
+        assert!(Protection::new(c).is_ok());
+    }
+
+    #[test]
+    fn uncertainty_config_errors_name_the_field() {
+        for (margin, limit, field) in [
+            (-0.1, 5.0, "uncertainty_margin_sigmas"),
+            (f64::NAN, 5.0, "uncertainty_margin_sigmas"),
+            (f64::INFINITY, 5.0, "uncertainty_margin_sigmas"),
+            (2.0, 0.0, "max_uncertainty_c"),
+            (2.0, -1.0, "max_uncertainty_c"),
+            (2.0, f64::INFINITY, "max_uncertainty_c"),
+        ] {
+            let c = ProtectionConfig {
+                uncertainty_margin_sigmas: margin,
+                max_uncertainty_c: limit,
+                ..cfg(FailSafeAction::Trip)
+            };
+            let msg = Protection::new(c).unwrap_err().to_string();
+            assert!(msg.contains(field), "{margin} {limit}: {msg}");
+        }
+        let c = ProtectionConfig {
+            uncertainty_margin_sigmas: 0.0,
+            ..cfg(FailSafeAction::Trip)
+        };
+        assert!(Protection::new(c).is_ok(), "margin 0 is allowed");
+    }
+
+    #[test]
+    fn thresholds_see_the_estimate_plus_the_margin() {
+        // Default margin: 2 sigmas. 96 + 2·2 = 100 reaches warn_c.
+        let mut p = Protection::new(cfg(FailSafeAction::Trip)).unwrap();
+        let d = p.update_at(&fresh_with(95.9, 2.0, 0), 0);
+        assert_eq!(d.level, ProtectionLevel::Normal);
+        assert_eq!(d.t_c, Some(95.9));
+        assert_eq!(d.uncertainty_c, Some(2.0));
+        assert!((d.t_upper_c.unwrap() - 99.9).abs() < 1e-9);
+        let d = p.update_at(&fresh_with(96.0, 2.0, 0), 0);
+        assert_eq!(d.level, ProtectionLevel::Warn);
+        assert_eq!(
+            d.transition.unwrap().reason,
+            Reason::Rising {
+                t_c: 100.0,
+                threshold_c: 100.0
+            }
+        );
+        // Derate factor from the bound too: 126 + 2·2 = 130, half way 120..140.
+        let d = p.update_at(&fresh_with(126.0, 2.0, 0), 0);
+        assert_eq!(d.level, ProtectionLevel::Derate);
+        assert!((d.derate_factor - 0.6).abs() < 1e-12, "{}", d.derate_factor);
+        // Same estimate, larger uncertainty: lower factor; beyond the limit: fail-safe.
+        let d = p.update_at(&fresh_with(126.0, 4.0, 0), 0);
+        assert!(
+            (d.derate_factor - 0.44).abs() < 1e-12,
+            "{}",
+            d.derate_factor
+        );
+        let d = p.update_at(&fresh_with(136.0, 2.0, 0), 0);
+        assert_eq!(d.level, ProtectionLevel::Trip);
+
+        // Margin 0: the estimate alone, as before the margin existed.
+        let c = ProtectionConfig {
+            uncertainty_margin_sigmas: 0.0,
+            ..cfg(FailSafeAction::Trip)
+        };
+        let mut p = Protection::new(c).unwrap();
+        let d = p.update_at(&fresh_with(99.9, 4.9, 0), 0);
+        assert_eq!(d.level, ProtectionLevel::Normal);
+        assert_eq!(d.t_upper_c, Some(99.9));
+        assert_eq!(
+            p.update_at(&fresh_with(100.0, 4.9, 0), 0).level,
+            ProtectionLevel::Warn
+        );
+    }
+
+    #[test]
+    fn hysteresis_works_on_the_bound() {
+        // hysteresis 5: Warn (100) is left only when estimate + 2σ < 95.
+        let mut p = Protection::new(cfg(FailSafeAction::Trip)).unwrap();
+        assert_eq!(
+            p.update_at(&fresh_with(97.0, 1.5, 0), 0).level,
+            ProtectionLevel::Warn
+        );
+        // The estimate falls below 95, but with its margin it is not below 95: stays.
+        for (t, s) in [(94.0, 1.0), (93.0, 1.0), (91.0, 2.0), (93.5, 0.75)] {
+            let d = p.update_at(&fresh_with(t, s, 0), 0);
+            assert_eq!(d.level, ProtectionLevel::Warn, "t={t} sigma={s}");
+            assert_eq!(d.transition, None);
+        }
+        let d = p.update_at(&fresh_with(92.9, 1.0, 0), 0);
+        assert_eq!(d.level, ProtectionLevel::Normal);
+        assert_eq!(
+            d.transition.unwrap().reason,
+            Reason::Falling {
+                t_c: 94.9,
+                threshold_c: 95.0
+            }
+        );
+        // A bound wobbling by less than the hysteresis around the warn threshold, with
+        // estimate and sigma both moving (97 ± 1 + 2·(1 ± 0.3): 97.4..100.6), rises to
+        // Warn once and never falls back.
+        let mut p = Protection::new(cfg(FailSafeAction::Trip)).unwrap();
+        let levels: Vec<ProtectionLevel> = (0..200)
+            .map(|k| {
+                let t = 97.0 + ((k as f64) * 0.7).sin();
+                let s = 1.0 + 0.3 * ((k as f64) * 1.3).cos();
+                p.update_at(&fresh_with(t, s, 0), 0).level
+            })
+            .collect();
+        assert!(levels.contains(&ProtectionLevel::Warn));
+        assert!(
+            !levels.windows(2).any(|w| w[1] < w[0]),
+            "level fell back: {levels:?}"
+        );
+    }
+
+    #[test]
+    fn uncertainty_above_the_limit_fails_safe_with_its_reason() {
+        let mut p = Protection::new(cfg(FailSafeAction::Derate(0.5))).unwrap();
+        assert_eq!(
+            p.update_at(&fresh_with(50.0, 5.0, 0), 0).level,
+            ProtectionLevel::Normal,
+            "at the limit is still usable"
+        );
+        let d = p.update_at(&fresh_with(50.0, 5.01, flags::PREDICTED), 0);
+        assert_eq!(d.level, ProtectionLevel::FailSafe);
+        assert_eq!(d.derate_factor, 0.5);
+        assert_eq!(d.t_c, None);
+        assert_eq!(d.t_upper_c, None);
+        assert_eq!(
+            d.transition.unwrap().reason,
+            Reason::UncertaintyTooLarge {
+                uncertainty_c: 5.01,
+                limit_c: 5.0
+            }
+        );
+        assert_eq!(
+            d.transition.unwrap().reason.to_string(),
+            "UncertaintyTooLarge uncertainty_c=5.01 limit_c=5.00"
+        );
+        // Uncertainty that is not a number >= 0 is never trusted (a negative one would
+        // even lower the bound).
+        for s in [f64::NAN, f64::INFINITY, -1.0] {
+            let mut p = Protection::new(cfg(FailSafeAction::Trip)).unwrap();
+            p.update_at(&fresh(50.0), 0);
+            let d = p.update_at(&fresh_with(50.0, s, 0), 0);
+            assert_eq!(d.level, ProtectionLevel::FailSafe, "sigma={s}");
+            assert!(matches!(
+                d.transition.unwrap().reason,
+                Reason::UncertaintyTooLarge { .. }
+            ));
+        }
+        // A tighter limit than the estimator's.
+        let c = ProtectionConfig {
+            max_uncertainty_c: 2.0,
+            ..cfg(FailSafeAction::Trip)
+        };
+        let mut p = Protection::new(c).unwrap();
+        assert_eq!(
+            p.update_at(&fresh_with(50.0, 2.5, 0), 0).level,
+            ProtectionLevel::FailSafe
+        );
+        let d = p.update_at(&fresh_with(50.0, 1.5, 0), 0);
+        assert_eq!(d.level, ProtectionLevel::Normal);
+        assert_eq!(
+            d.transition.unwrap().reason,
+            Reason::Recovered { t_c: 53.0 }
+        );
+    }
+
+    #[test]
+    fn valid_transient_low_speed_predicted_readings_do_not_fail_safe() {
+        use crate::reading::Reading as R;
+        // Through reading.rs's classification, as the client produces them.
+        let max_age = Duration::from_millis(100);
+        let mut p = Protection::new(cfg(FailSafeAction::Trip)).unwrap();
+        p.update_at(&fresh(60.0), 0);
+        for extra in [
+            flags::TRANSIENT,
+            flags::PREDICTED,
+            flags::LOW_SPEED,
+            flags::TRANSIENT | flags::PREDICTED,
+            flags::LOW_SPEED | flags::PREDICTED,
+            flags::OUT_OF_RANGE | flags::PREDICTED,
+        ] {
+            let e = TemperatureEstimate {
+                flags: flags::VALID | extra,
+                t_magnet_filtered_c: 60.0,
+                uncertainty_c: 3.0,
+                publish_timestamp_ns: 1000 * MS,
+                ..Default::default()
+            };
+            let r = R::classify(Some(&e), 1050 * MS, max_age, true);
+            assert!(r.is_fresh(), "{extra:#x}: {r:?}");
+            let d = p.update_at(&r, 0);
+            assert_eq!(d.level, ProtectionLevel::Normal, "{extra:#x}");
+            assert_eq!(d.derate_factor, 1.0);
+            assert_eq!(d.transition, None, "{extra:#x}");
+            assert_eq!(d.t_upper_c, Some(66.0));
+        }
+    }
+
+    #[test]
+    fn valid_with_bad_input_or_stale_input_still_fails_safe() {
+        for bad in [flags::BAD_INPUT, flags::STALE_INPUT, flags::OUT_OF_ORDER] {
+            let mut p = Protection::new(cfg(FailSafeAction::Trip)).unwrap();
+            p.update_at(&fresh(60.0), 0);
+            let d = p.update_at(&fresh_with(60.0, 1.0, bad), 0);
+            assert_eq!(d.level, ProtectionLevel::FailSafe, "{bad:#x}");
+            assert_eq!(
+                d.transition.unwrap().reason,
+                Reason::Invalid {
+                    flags: flags::VALID | bad
+                }
+            );
+        }
+        // BAD_INPUT without VALID, as the daemon publishes it.
+        let mut p = Protection::new(cfg(FailSafeAction::Trip)).unwrap();
+        p.update_at(&fresh(60.0), 0);
+        let r = Reading::Invalid(TemperatureEstimate {
+            flags: flags::BAD_INPUT,
+            t_magnet_filtered_c: 60.0,
+            ..Default::default()
+        });
+        assert_eq!(p.update_at(&r, 0).level, ProtectionLevel::FailSafe);
+    }
+
     fn arb_config() -> impl Strategy<Value = ProtectionConfig> {
         (
             -50.0..200.0f64,
@@ -739,6 +1133,7 @@ mod tests {
                 hysteresis_c,
                 min_derate_factor: min,
                 fail_safe: FailSafeAction::Trip,
+                ..ProtectionConfig::default()
             })
     }
 
@@ -825,6 +1220,23 @@ mod tests {
                     prop_assert_eq!(back.level, ProtectionLevel::Trip);
                 }
             }
+        }
+
+        #[test]
+        fn more_uncertainty_never_gives_a_larger_factor(
+            cfg in arb_config(),
+            history in prop::collection::vec(-100.0..300.0f64, 0..20),
+            t in -100.0..300.0f64,
+            a in 0.0..5.0f64,
+            b in 0.0..5.0f64,
+        ) {
+            let (lo, hi) = if a <= b { (a, b) } else { (b, a) };
+            let mut p = Protection::new(cfg).unwrap();
+            run(&mut p, &history);
+            let dl = p.clone().update_at(&fresh_with(t, lo, 0), 0);
+            let dh = p.clone().update_at(&fresh_with(t, hi, 0), 0);
+            prop_assert!(dl.derate_factor >= dh.derate_factor);
+            prop_assert!(dl.level <= dh.level);
         }
 
         #[test]

@@ -233,6 +233,7 @@ fn protection() -> Protection {
         hysteresis_c: 3.0,
         min_derate_factor: 0.2,
         fail_safe: FailSafeAction::Derate(0.3),
+        ..ProtectionConfig::default()
     })
     .unwrap()
 }
