@@ -8,8 +8,10 @@
 //! state. It stops by itself (end of the scenario, or a few seconds after the protection
 //! trips) and exits 0 only if everything worked: estimates arrived and became valid, no
 //! sample was lost, the estimate stayed within tolerance of the thermocouple, the
-//! protection reached Derate (and Trip, when the magnet really got that hot), and every
-//! child exited cleanly. Ctrl-C or any failure ends all children.
+//! protection reached Derate (and Trip, when the magnet really got that hot), it never
+//! went `FailSafe` while the producer ran (current steps, speed ramps and low speed are
+//! carried by the fusion estimator, `VALID` with `TRANSIENT`/`PREDICTED`, not lost), and
+//! every child exited cleanly. Ctrl-C or any failure ends all children.
 
 use std::collections::VecDeque;
 use std::io::{BufRead, BufReader};
@@ -31,20 +33,26 @@ use crate::ipc::{self, now_ns};
 /// why it is wider than the 3 °C calibration reaches offline.
 pub const DEMO_TOLERANCE_C: f64 = 8.0;
 
-/// How long the protection client holds its last fresh derating factor while estimates
-/// are not valid (`--fail-safe hold:<ms>`), before falling to 0.
+/// How long the protection client holds its last fresh derating factor while the
+/// temperature is unknown (`--fail-safe hold:<ms>`), before falling to 0.
 ///
-/// The estimator gates every current and speed step as `TRANSIENT` (the steady-state
-/// eq. (3) does not hold while L·di/dt acts): with the default 0.2 s hold-off a current
-/// step is invalid for about 0.23 s, a speed ramp of `demo-heatup` for about 0.7 s
-/// (measured offline: `pmtemp simulate --scenario demo-heatup`, then `pmtemp estimate
-/// --tables builtin`). A hold shorter than that, 200 ms say, would expire inside every
-/// step and drop the factor to 0, i.e. trip the drive at each load change, although the
-/// magnet (minutes of thermal time constant, at most 1.5 K/s here) cannot have changed
-/// by more than a degree or two. 1 s rides through every transient of the scenario with
-/// margin for the 100 ms freshness limit, and still drops the factor promptly when the
-/// estimate is really lost (a dead producer or daemon).
+/// With the fusion estimator current steps, speed ramps and low speed no longer make
+/// estimates invalid (they stay `VALID`, flagged `TRANSIENT`/`LOW_SPEED`/`PREDICTED`,
+/// with a growing `uncertainty_c` that the protection adds to the estimate), so the hold
+/// only rides through a short real gap: a loaded machine delaying an estimate past the
+/// 100 ms freshness limit. It drops the factor within a second when the estimate is
+/// really lost (a dead producer or daemon). Any `FailSafe` while the producer runs is
+/// counted, and fails the demo, whether or not the hold kept the factor.
 const FAIL_SAFE_HOLD_MS: u64 = 1000;
+
+/// The protection client judges `estimate + MARGIN_SIGMAS · uncertainty_c` (the client
+/// library's default, `ProtectionConfig::DEFAULT_UNCERTAINTY_MARGIN_SIGMAS`).
+const MARGIN_SIGMAS: f64 = 2.0;
+
+/// The protection client fails safe above this one-sigma uncertainty, °C (the client
+/// library's default, `ProtectionConfig::DEFAULT_MAX_UNCERTAINTY_C`, which equals the
+/// estimator's default `max_valid_uncertainty_c`).
+const MAX_UNCERTAINTY_C: f64 = 5.0;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -216,9 +224,23 @@ fn protection_binary(explicit: Option<&Path>) -> Result<PathBuf> {
 struct ProtectionView {
     level: String,
     factor: String,
-    /// Levels reached, in order, with the time (s since the first sample) and estimate.
-    reached: Vec<(String, f64, String)>,
+    /// Levels reached, in order, with the time (s since the first sample), estimate and
+    /// the temperature judged (estimate + margin).
+    reached: Vec<(String, f64, String, String)>,
+    /// Every entry into `FailSafe` from another level: client `t_ns`, the level left and
+    /// the reason (the rest of the line after `reason=`).
+    fail_safe_entries: Vec<(u64, String, String)>,
     summary: Option<String>,
+}
+
+impl ProtectionView {
+    /// Entries into `FailSafe` at client times within `[from_ns, to_ns]`.
+    fn fail_safe_between(&self, from_ns: u64, to_ns: u64) -> Vec<&(u64, String, String)> {
+        self.fail_safe_entries
+            .iter()
+            .filter(|(t, ..)| (from_ns..=to_ns).contains(t))
+            .collect()
+    }
 }
 
 fn field<'a>(line: &'a str, key: &str) -> Option<&'a str> {
@@ -240,14 +262,27 @@ fn follow_protection(
                 continue;
             }
             if let (Some(level), Some(factor)) = (field(&line, "level"), field(&line, "factor")) {
+                let t_ns = field(&line, "t_ns").and_then(|t| t.parse::<u64>().ok());
                 if line.starts_with("PROTECTION") && !v.reached.iter().any(|(l, ..)| l == level) {
                     let t0 = t0_ns.lock().ok().and_then(|t| *t);
-                    let t_s = match (t0, field(&line, "t_ns").and_then(|t| t.parse::<u64>().ok())) {
+                    let t_s = match (t0, t_ns) {
                         (Some(t0), Some(t)) => t.saturating_sub(t0) as f64 / 1e9,
                         _ => 0.0,
                     };
                     let t_c = field(&line, "t_c").unwrap_or("none").to_string();
-                    v.reached.push((level.to_string(), t_s, t_c));
+                    let t_upper = field(&line, "t_upper_c").unwrap_or("none").to_string();
+                    v.reached.push((level.to_string(), t_s, t_c, t_upper));
+                }
+                if line.starts_with("PROTECTION")
+                    && level == "FailSafe"
+                    && let Some(from) = field(&line, "from").filter(|f| *f != "FailSafe")
+                {
+                    let reason = line
+                        .split_once(" reason=")
+                        .map_or("", |(_, r)| r)
+                        .to_string();
+                    v.fail_safe_entries
+                        .push((t_ns.unwrap_or(0), from.to_string(), reason));
                 }
                 v.level = level.to_string();
                 v.factor = factor.to_string();
@@ -296,6 +331,17 @@ struct ErrorStats {
     max_abs_c: f64,
     sum_sq: f64,
     first_valid_s: Option<f64>,
+    /// `VALID` estimates also flagged `TRANSIENT`, `LOW_SPEED`, `PREDICTED`.
+    valid_transient: u64,
+    valid_low_speed: u64,
+    valid_predicted: u64,
+    /// Largest `uncertainty_c` of a `VALID` estimate.
+    valid_max_sigma_c: f64,
+    /// Estimates not `VALID` after the first valid one: count, union of their flags,
+    /// largest `uncertainty_c`.
+    invalid_after_valid: u64,
+    invalid_flags: u32,
+    invalid_max_sigma_c: f64,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -423,6 +469,10 @@ fn run_pipeline(
             // 0: see FAIL_SAFE_HOLD_MS.
             s("--fail-safe"),
             format!("hold:{FAIL_SAFE_HOLD_MS}"),
+            s("--margin-sigmas"),
+            MARGIN_SIGMAS.to_string(),
+            s("--max-uncertainty-c"),
+            MAX_UNCERTAINTY_C.to_string(),
             s("--max-age-ms"),
             s("100"),
             s("--print-every-ms"),
@@ -464,16 +514,19 @@ fn run_pipeline(
     let mut producer = spawn("producer", exe, &producer_args, dir, Stdio::piped())?;
 
     println!(
-        "protection: warn {} °C, derate {} °C, trip {} °C; fail-safe: hold the last factor \
-         for {} s, then 0\n",
+        "protection: warn {} °C, derate {} °C, trip {} °C, judged on estimate + {} σ; \
+         fail-safe above σ = {} °C, or when the estimate is lost: hold the last factor for \
+         {} s, then 0\n",
         args.warn_c,
         args.derate_c,
         args.trip_c,
+        MARGIN_SIGMAS,
+        MAX_UNCERTAINTY_C,
         FAIL_SAFE_HOLD_MS as f64 / 1000.0
     );
     println!(
-        "{:>6}  {:>12}  {:>12}  {:>7}  {:<28}  protection",
-        "t [s]", "magnet [°C]", "estimate", "error", "estimate flags"
+        "{:>6}  {:>12}  {:>13}  {:>7}  {:<28}  protection",
+        "t [s]", "magnet [°C]", "estimate ±σ", "error", "estimate flags"
     );
 
     let mut truth = TruthRing {
@@ -484,6 +537,7 @@ fn run_pipeline(
     let mut latest_truth: Option<f64> = None;
     let mut received_estimates = 0u64;
     let mut t0: Option<u64> = None;
+    let mut last_sample_ns: Option<u64> = None;
     let mut next_print_s = 0.0;
     let mut trip_seen_at: Option<Instant> = None;
     let mut max_truth_c = f64::NEG_INFINITY;
@@ -499,6 +553,7 @@ fn run_pipeline(
         while let Some(x) = samples.receive().ok().flatten() {
             let smp = *x.payload();
             drop(x);
+            last_sample_ns = Some(smp.timestamp_ns);
             if t0.is_none() {
                 t0 = Some(smp.timestamp_ns);
                 if let Ok(mut t) = t0_shared.lock() {
@@ -517,6 +572,11 @@ fn run_pipeline(
             received_estimates += 1;
             if e.is_valid() {
                 stats.valid += 1;
+                let has = |bit: u32| u64::from(e.flags & bit != 0);
+                stats.valid_transient += has(pmtemp_shared::flags::TRANSIENT);
+                stats.valid_low_speed += has(pmtemp_shared::flags::LOW_SPEED);
+                stats.valid_predicted += has(pmtemp_shared::flags::PREDICTED);
+                stats.valid_max_sigma_c = stats.valid_max_sigma_c.max(e.uncertainty_c);
                 if stats.first_valid_s.is_none()
                     && let Some(t0) = t0
                 {
@@ -529,6 +589,10 @@ fn run_pipeline(
                     stats.max_abs_c = stats.max_abs_c.max(err.abs());
                     stats.sum_sq += err * err;
                 }
+            } else if stats.first_valid_s.is_some() {
+                stats.invalid_after_valid += 1;
+                stats.invalid_flags |= e.flags;
+                stats.invalid_max_sigma_c = stats.invalid_max_sigma_c.max(e.uncertainty_c);
             }
             latest_estimate = Some(e);
         }
@@ -542,7 +606,11 @@ fn run_pipeline(
             let v = view.lock().map(|v| v.clone()).unwrap_or_default();
             let (est, flags, err) = match latest_estimate {
                 Some(e) => (
-                    format!("{:12.1}", e.t_magnet_filtered_c),
+                    format!(
+                        "{:7.1} ±{:4.1}",
+                        e.t_magnet_filtered_c,
+                        e.uncertainty_c.clamp(0.0, 99.9)
+                    ),
                     pmtemp_shared_flag_names(e.flags),
                     match latest_truth {
                         Some(t) if e.is_valid() => format!("{:+7.1}", e.t_magnet_filtered_c - t),
@@ -550,7 +618,7 @@ fn run_pipeline(
                     },
                 ),
                 None => (
-                    format!("{:>12}", "-"),
+                    format!("{:>13}", "-"),
                     "no estimate yet".into(),
                     format!("{:>7}", "-"),
                 ),
@@ -653,15 +721,50 @@ fn run_pipeline(
         stats.max_abs_c,
         rms
     );
+    println!(
+        "  valid:      {} with TRANSIENT, {} with LOW_SPEED, {} with PREDICTED; uncertainty \
+         max {:.2} °C; {} not valid after the first valid one{}",
+        stats.valid_transient,
+        stats.valid_low_speed,
+        stats.valid_predicted,
+        stats.valid_max_sigma_c,
+        stats.invalid_after_valid,
+        if stats.invalid_after_valid > 0 {
+            format!(
+                " (flags {}, uncertainty max {:.2} °C)",
+                pmtemp_shared::flags::FlagNames(stats.invalid_flags),
+                stats.invalid_max_sigma_c
+            )
+        } else {
+            String::new()
+        }
+    );
     let reached: Vec<String> = v
         .reached
         .iter()
-        .map(|(l, t, tc)| match tc.as_str() {
+        .map(|(l, t, tc, tu)| match tc.as_str() {
             "none" => format!("{l} at {t:.1} s"),
-            _ => format!("{l} at {t:.1} s (estimate {tc} °C)"),
+            _ => format!("{l} at {t:.1} s (estimate {tc} °C, judged {tu} °C)"),
         })
         .collect();
     println!("  protection: {}", reached.join(", "));
+    // FailSafe while the producer ran: from its first to its last sample. The stream
+    // ending (stale after the last sample) is expected and not counted.
+    let run_fail_safe = match (t0, last_sample_ns) {
+        (Some(a), Some(b)) => v.fail_safe_between(a, b),
+        _ => Vec::new(),
+    };
+    println!(
+        "  fail-safe:  {} FailSafe transition(s) while the producer ran{}",
+        run_fail_safe.len(),
+        if run_fail_safe.is_empty() { "" } else { ":" }
+    );
+    for (t_ns, from, reason) in run_fail_safe.iter().take(10) {
+        println!(
+            "              at {:.3} s from {from}: {reason}",
+            t_ns.saturating_sub(t0.unwrap_or(0)) as f64 / 1e9
+        );
+    }
     println!("  magnet:     hottest {max_truth_c:.1} °C (thermocouple)");
     let show = |e: Option<std::process::ExitStatus>| e.map_or("killed".into(), |e| e.to_string());
     println!(
@@ -692,6 +795,12 @@ fn run_pipeline(
         problems.push(format!(
             "estimate error {:.1} °C exceeds the tolerance {DEMO_TOLERANCE_C} °C",
             stats.max_abs_c
+        ));
+    }
+    if !run_fail_safe.is_empty() {
+        problems.push(format!(
+            "the protection went FailSafe {} time(s) while the producer ran",
+            run_fail_safe.len()
         ));
     }
     let has = |level: &str| v.reached.iter().any(|(l, ..)| l == level);
@@ -743,28 +852,12 @@ fn run_pipeline(
     }
 }
 
-/// Flag names for display.
+/// Flag names for display (`-` for none).
 fn pmtemp_shared_flag_names(flags: u32) -> String {
-    use pmtemp_shared::flags as f;
-    let names = [
-        (f::VALID, "VALID"),
-        (f::LOW_SPEED, "LOW_SPEED"),
-        (f::TRANSIENT, "TRANSIENT"),
-        (f::OUT_OF_RANGE, "OUT_OF_RANGE"),
-        (f::BAD_INPUT, "BAD_INPUT"),
-        (f::STALE_INPUT, "STALE_INPUT"),
-        (f::SETTLING, "SETTLING"),
-        (f::OUT_OF_ORDER, "OUT_OF_ORDER"),
-    ];
-    let v: Vec<&str> = names
-        .iter()
-        .filter(|(bit, _)| flags & bit != 0)
-        .map(|(_, n)| *n)
-        .collect();
-    if v.is_empty() {
+    if flags == 0 {
         "-".into()
     } else {
-        v.join("|")
+        pmtemp_shared::flags::FlagNames(flags).to_string()
     }
 }
 
@@ -808,5 +901,44 @@ mod tests {
             "VALID|SETTLING"
         );
         assert_eq!(pmtemp_shared_flag_names(0), "-");
+        assert_eq!(
+            pmtemp_shared_flag_names(f::VALID | f::TRANSIENT | f::PREDICTED),
+            "VALID|TRANSIENT|PREDICTED"
+        );
+    }
+
+    #[test]
+    fn counts_fail_safe_entries_within_the_run() {
+        let view = Arc::new(Mutex::new(ProtectionView::default()));
+        let t0 = Arc::new(Mutex::new(Some(1000)));
+        let mut child = Command::new("printf")
+            .arg(
+                "PROTECTION t_ns=900 drive=0 from=FailSafe level=FailSafe factor=0.000 t_c=none sigma_c=none t_upper_c=none reason=NoEstimator\n\
+                 PROTECTION t_ns=1100 drive=0 from=FailSafe level=Normal factor=1.000 t_c=50.00 sigma_c=1.00 t_upper_c=52.00 reason=Recovered\n\
+                 PROTECTION t_ns=1500 drive=0 from=Normal level=FailSafe factor=1.000 t_c=none sigma_c=none t_upper_c=none reason=UncertaintyTooLarge uncertainty_c=6.00 limit_c=5.00\n\
+                 PROTECTION t_ns=1600 drive=0 from=FailSafe level=FailSafe factor=0.000 t_c=none sigma_c=none t_upper_c=none reason=HoldExpired held_ms=1000.0\n\
+                 PROTECTION t_ns=1700 drive=0 from=FailSafe level=Warn factor=1.000 t_c=90.00 sigma_c=1.00 t_upper_c=92.00 reason=Recovered\n\
+                 PROTECTION t_ns=3000 drive=0 from=Warn level=FailSafe factor=1.000 t_c=none sigma_c=none t_upper_c=none reason=Stale age_ms=101.0\n",
+            )
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let reader = follow_protection(child.stdout.take().unwrap(), Arc::clone(&view), t0);
+        reader.join().unwrap();
+        child.wait().unwrap();
+        let v = view.lock().unwrap();
+        assert_eq!(v.fail_safe_entries.len(), 2);
+        let within = v.fail_safe_between(1000, 2000);
+        assert_eq!(within.len(), 1);
+        assert_eq!(within[0].1, "Normal");
+        assert_eq!(
+            within[0].2,
+            "UncertaintyTooLarge uncertainty_c=6.00 limit_c=5.00"
+        );
+        let (level, _, t_c, t_upper) = &v.reached[1];
+        assert_eq!(
+            (level.as_str(), t_c.as_str(), t_upper.as_str()),
+            ("Normal", "50.00", "52.00")
+        );
     }
 }
