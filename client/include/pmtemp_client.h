@@ -64,6 +64,9 @@ extern "C" {
 #define PMTEMP_FLAG_STALE_INPUT (1u << 5)
 #define PMTEMP_FLAG_SETTLING (1u << 6)
 #define PMTEMP_FLAG_OUT_OF_ORDER (1u << 7)
+/* The thermal model carried the value (standstill, low speed, a transient, a gap); may
+ * be VALID while uncertainty_c stays within the estimator's limit. */
+#define PMTEMP_FLAG_PREDICTED (1u << 8)
 
 /* Same layout as pmtemp_shared::TemperatureEstimate (104 bytes). Times: CLOCK_MONOTONIC ns. */
 typedef struct pmtemp_estimate {
@@ -120,6 +123,99 @@ void pmtemp_client_free(pmtemp_client *client);
 /* The library's layout version and sizeof(pmtemp_reading): compare with this header. */
 uint32_t pmtemp_client_layout_version(void);
 size_t pmtemp_client_reading_size(void);
+
+/* ---- Protection helper (pure logic, no IPC; a handle may be used from any thread, one
+ * at a time). Same rules as the Rust `pmtemp_client::protection` (client/README.md):
+ * the thresholds are compared with t_magnet_filtered_c + uncertainty_margin_sigmas *
+ * uncertainty_c; fail-safe when the reading is not fresh (stale, invalid, no
+ * estimator), or uncertainty_c > max_uncertainty_c. A VALID estimate flagged TRANSIENT,
+ * LOW_SPEED or PREDICTED is used. */
+
+#define PMTEMP_LEVEL_NORMAL 0
+#define PMTEMP_LEVEL_WARN 1
+#define PMTEMP_LEVEL_DERATE 2
+#define PMTEMP_LEVEL_TRIP 3
+#define PMTEMP_LEVEL_FAIL_SAFE 4 /* temperature unknown */
+
+#define PMTEMP_FAIL_SAFE_TRIP 0      /* factor 0 */
+#define PMTEMP_FAIL_SAFE_DERATE 1    /* factor min(fail_safe_derate_factor, last fresh factor) */
+#define PMTEMP_FAIL_SAFE_HOLD_LAST 2 /* last fresh factor for fail_safe_max_hold_ns, then 0 */
+
+#define PMTEMP_REASON_NONE 0 /* no transition */
+#define PMTEMP_REASON_RISING 1
+#define PMTEMP_REASON_FALLING 2
+#define PMTEMP_REASON_STALE 3
+#define PMTEMP_REASON_INVALID 4
+#define PMTEMP_REASON_NO_ESTIMATOR 5
+#define PMTEMP_REASON_RECOVERED 6
+#define PMTEMP_REASON_HOLD_EXPIRED 7
+#define PMTEMP_REASON_UNCERTAINTY_TOO_LARGE 8
+
+#define PMTEMP_DEFAULT_UNCERTAINTY_MARGIN_SIGMAS 2.0
+#define PMTEMP_DEFAULT_MAX_UNCERTAINTY_C 5.0
+#define PMTEMP_REASON_TEXT_LEN 96
+
+/* Fill with pmtemp_protection_config_default, then set the thresholds (NaN by default,
+ * which pmtemp_protection_new refuses). */
+typedef struct pmtemp_protection_config {
+    double warn_c;
+    double derate_c;   /* warn_c <= derate_c < trip_c */
+    double trip_c;
+    double hysteresis_c;      /* >= 0; default 0 */
+    double min_derate_factor; /* factor at trip_c, 0..1; default 0 */
+    int32_t fail_safe;        /* PMTEMP_FAIL_SAFE_*; default PMTEMP_FAIL_SAFE_TRIP */
+    uint32_t reserved;
+    double fail_safe_derate_factor; /* PMTEMP_FAIL_SAFE_DERATE: 0..1 */
+    uint64_t fail_safe_max_hold_ns; /* PMTEMP_FAIL_SAFE_HOLD_LAST */
+    double uncertainty_margin_sigmas; /* >= 0; default 2 (0: the estimate alone) */
+    double max_uncertainty_c;         /* > 0, one sigma; default 5 degC */
+} pmtemp_protection_config;
+
+typedef struct pmtemp_decision {
+    int32_t level;           /* PMTEMP_LEVEL_* */
+    int32_t from_level;      /* level before this update (== level without a transition) */
+    uint32_t has_transition; /* 1 when the level changed, on the first update, or a hold expired */
+    int32_t reason;          /* PMTEMP_REASON_* of the transition */
+    double derate_factor;    /* multiply the torque limit by this; 0 means stop */
+    double t_c;              /* estimate used; NaN when fail-safe */
+    double uncertainty_c;    /* its one sigma; NaN when fail-safe */
+    double t_upper_c;        /* t_c + margin * uncertainty_c: what the thresholds see */
+    char reason_text[PMTEMP_REASON_TEXT_LEN]; /* e.g. "UncertaintyTooLarge uncertainty_c=7.31
+                                                 limit_c=5.00"; "" without a transition */
+} pmtemp_decision;
+
+#if defined(__STDC_VERSION__) && __STDC_VERSION__ >= 201112L
+_Static_assert(sizeof(pmtemp_protection_config) == 80, "pmtemp_protection_config layout");
+_Static_assert(offsetof(pmtemp_protection_config, max_uncertainty_c) == 72,
+               "pmtemp_protection_config layout");
+_Static_assert(sizeof(pmtemp_decision) == 144, "pmtemp_decision layout");
+_Static_assert(offsetof(pmtemp_decision, reason_text) == 48, "pmtemp_decision layout");
+#endif
+
+typedef struct pmtemp_protection pmtemp_protection;
+
+/* Defaults into *out (thresholds NaN). Returns PMTEMP_OK or PMTEMP_ERR_NULL. */
+int32_t pmtemp_protection_config_default(pmtemp_protection_config *out);
+
+/* Creates a protection state machine (starts fail-safe). A bad configuration returns
+ * PMTEMP_ERR_ARGUMENT and a message naming the field in error_buf (may be NULL). */
+int32_t pmtemp_protection_new(const pmtemp_protection_config *config, pmtemp_protection **out,
+                              char *error_buf, size_t error_len);
+
+/* Feeds a reading from pmtemp_client_latest/_wait_next; fills *out and returns the level
+ * (>= 0) or a negative code. Never allocates. _update_at takes the CLOCK_MONOTONIC time
+ * in ns (only PMTEMP_FAIL_SAFE_HOLD_LAST uses it). */
+int32_t pmtemp_protection_update(pmtemp_protection *protection, const pmtemp_reading *reading,
+                                 pmtemp_decision *out);
+int32_t pmtemp_protection_update_at(pmtemp_protection *protection, const pmtemp_reading *reading,
+                                    uint64_t now_ns, pmtemp_decision *out);
+
+/* Releases the handle (NULL is ignored). */
+void pmtemp_protection_free(pmtemp_protection *protection);
+
+/* sizeof as the library sees them: compare with this header. */
+size_t pmtemp_protection_config_size(void);
+size_t pmtemp_protection_decision_size(void);
 
 #ifdef __cplusplus
 }

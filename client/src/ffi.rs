@@ -4,8 +4,15 @@
 //! [`PMTEMP_ERR_PANIC`], so no unwinding ever crosses into C. A client handle must be
 //! used from one thread at a time, and from the thread that created it (iceoryx2 `ipc`
 //! ports are single-threaded).
+//!
+//! The protection helper ([`crate::protection`]) is here too: `pmtemp_protection_*`,
+//! fed with the `pmtemp_reading` the client fills in. A protection handle is plain
+//! state (no IPC) and may be used from any thread, one at a time.
 
 use crate::client::{Client, ClientConfig, ClientError};
+use crate::protection::{
+    Decision, FailSafeAction, Protection, ProtectionConfig, ProtectionLevel, Reason,
+};
 use crate::reading::Reading;
 use pmtemp_shared::{DEFAULT_NAMESPACE, LAYOUT_VERSION, TemperatureEstimate};
 use std::ffi::{CStr, c_char};
@@ -265,6 +272,388 @@ pub extern "C" fn pmtemp_client_reading_size() -> usize {
     std::mem::size_of::<PmtempReading>()
 }
 
+// ---------------------------------------------------------------------------------------
+// Protection helper.
+
+/// `pmtemp_decision.level` / `.from_level`, and the non-negative return values of
+/// `pmtemp_protection_update`.
+pub const PMTEMP_LEVEL_NORMAL: i32 = 0;
+pub const PMTEMP_LEVEL_WARN: i32 = 1;
+pub const PMTEMP_LEVEL_DERATE: i32 = 2;
+pub const PMTEMP_LEVEL_TRIP: i32 = 3;
+pub const PMTEMP_LEVEL_FAIL_SAFE: i32 = 4;
+
+/// `pmtemp_protection_config.fail_safe`.
+pub const PMTEMP_FAIL_SAFE_TRIP: i32 = 0;
+/// Limit the factor to `fail_safe_derate_factor`.
+pub const PMTEMP_FAIL_SAFE_DERATE: i32 = 1;
+/// Hold the last fresh factor for `fail_safe_max_hold_ns`, then 0.
+pub const PMTEMP_FAIL_SAFE_HOLD_LAST: i32 = 2;
+
+/// `pmtemp_decision.reason` ([`Reason`]); `PMTEMP_REASON_NONE` without a transition.
+pub const PMTEMP_REASON_NONE: i32 = 0;
+pub const PMTEMP_REASON_RISING: i32 = 1;
+pub const PMTEMP_REASON_FALLING: i32 = 2;
+pub const PMTEMP_REASON_STALE: i32 = 3;
+pub const PMTEMP_REASON_INVALID: i32 = 4;
+pub const PMTEMP_REASON_NO_ESTIMATOR: i32 = 5;
+pub const PMTEMP_REASON_RECOVERED: i32 = 6;
+pub const PMTEMP_REASON_HOLD_EXPIRED: i32 = 7;
+pub const PMTEMP_REASON_UNCERTAINTY_TOO_LARGE: i32 = 8;
+
+/// Length of `pmtemp_decision.reason_text`, NUL included.
+pub const PMTEMP_REASON_TEXT_LEN: usize = 96;
+
+/// [`ProtectionConfig`] for C; `pmtemp_protection_config_default` fills in the defaults.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PmtempProtectionConfig {
+    pub warn_c: f64,
+    pub derate_c: f64,
+    pub trip_c: f64,
+    pub hysteresis_c: f64,
+    pub min_derate_factor: f64,
+    /// `PMTEMP_FAIL_SAFE_TRIP`, `_DERATE` or `_HOLD_LAST`.
+    pub fail_safe: i32,
+    pub _reserved: u32,
+    /// For `PMTEMP_FAIL_SAFE_DERATE`.
+    pub fail_safe_derate_factor: f64,
+    /// For `PMTEMP_FAIL_SAFE_HOLD_LAST`.
+    pub fail_safe_max_hold_ns: u64,
+    pub uncertainty_margin_sigmas: f64,
+    pub max_uncertainty_c: f64,
+}
+
+/// Opaque protection handle.
+pub struct PmtempProtection {
+    protection: Protection,
+}
+
+/// One [`Decision`], as filled in by `pmtemp_protection_update`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy)]
+pub struct PmtempDecision {
+    /// `PMTEMP_LEVEL_*`.
+    pub level: i32,
+    /// The level before this update (equal to `level` without a transition).
+    pub from_level: i32,
+    /// 1 when this update is a transition (see [`Decision::transition`]), else 0.
+    pub has_transition: u32,
+    /// `PMTEMP_REASON_*` of the transition, `PMTEMP_REASON_NONE` without one.
+    pub reason: i32,
+    pub derate_factor: f64,
+    /// The estimate used, its one-sigma uncertainty, and the temperature compared with
+    /// the thresholds (`t_c + uncertainty_margin_sigmas * uncertainty_c`); NaN when the
+    /// reading was not used (fail-safe).
+    pub t_c: f64,
+    pub uncertainty_c: f64,
+    pub t_upper_c: f64,
+    /// The transition's reason as text (`Rising threshold_c=130.00`, `UncertaintyTooLarge
+    /// uncertainty_c=7.31 limit_c=5.00`, ...), NUL-terminated; empty without one.
+    pub reason_text: [c_char; PMTEMP_REASON_TEXT_LEN],
+}
+
+impl Default for PmtempDecision {
+    fn default() -> Self {
+        Self {
+            level: PMTEMP_LEVEL_FAIL_SAFE,
+            from_level: PMTEMP_LEVEL_FAIL_SAFE,
+            has_transition: 0,
+            reason: PMTEMP_REASON_NONE,
+            derate_factor: 0.0,
+            t_c: f64::NAN,
+            uncertainty_c: f64::NAN,
+            t_upper_c: f64::NAN,
+            reason_text: [0; PMTEMP_REASON_TEXT_LEN],
+        }
+    }
+}
+
+impl From<&ProtectionConfig> for PmtempProtectionConfig {
+    fn from(c: &ProtectionConfig) -> Self {
+        let (fail_safe, factor, hold) = match c.fail_safe {
+            FailSafeAction::Trip => (PMTEMP_FAIL_SAFE_TRIP, 0.0, 0),
+            FailSafeAction::Derate(f) => (PMTEMP_FAIL_SAFE_DERATE, f, 0),
+            FailSafeAction::HoldLast { max_hold } => (
+                PMTEMP_FAIL_SAFE_HOLD_LAST,
+                0.0,
+                u64::try_from(max_hold.as_nanos()).unwrap_or(u64::MAX),
+            ),
+        };
+        Self {
+            warn_c: c.warn_c,
+            derate_c: c.derate_c,
+            trip_c: c.trip_c,
+            hysteresis_c: c.hysteresis_c,
+            min_derate_factor: c.min_derate_factor,
+            fail_safe,
+            _reserved: 0,
+            fail_safe_derate_factor: factor,
+            fail_safe_max_hold_ns: hold,
+            uncertainty_margin_sigmas: c.uncertainty_margin_sigmas,
+            max_uncertainty_c: c.max_uncertainty_c,
+        }
+    }
+}
+
+impl PmtempProtectionConfig {
+    fn to_rust(self) -> Result<ProtectionConfig, String> {
+        let fail_safe = match self.fail_safe {
+            PMTEMP_FAIL_SAFE_TRIP => FailSafeAction::Trip,
+            PMTEMP_FAIL_SAFE_DERATE => FailSafeAction::Derate(self.fail_safe_derate_factor),
+            PMTEMP_FAIL_SAFE_HOLD_LAST => FailSafeAction::HoldLast {
+                max_hold: Duration::from_nanos(self.fail_safe_max_hold_ns),
+            },
+            other => {
+                return Err(format!(
+                    "protection config: `fail_safe` is {other}, expected PMTEMP_FAIL_SAFE_TRIP \
+                     (0), _DERATE (1) or _HOLD_LAST (2)"
+                ));
+            }
+        };
+        Ok(ProtectionConfig {
+            warn_c: self.warn_c,
+            derate_c: self.derate_c,
+            trip_c: self.trip_c,
+            hysteresis_c: self.hysteresis_c,
+            min_derate_factor: self.min_derate_factor,
+            fail_safe,
+            uncertainty_margin_sigmas: self.uncertainty_margin_sigmas,
+            max_uncertainty_c: self.max_uncertainty_c,
+        })
+    }
+}
+
+fn level_code(l: ProtectionLevel) -> i32 {
+    match l {
+        ProtectionLevel::Normal => PMTEMP_LEVEL_NORMAL,
+        ProtectionLevel::Warn => PMTEMP_LEVEL_WARN,
+        ProtectionLevel::Derate => PMTEMP_LEVEL_DERATE,
+        ProtectionLevel::Trip => PMTEMP_LEVEL_TRIP,
+        ProtectionLevel::FailSafe => PMTEMP_LEVEL_FAIL_SAFE,
+    }
+}
+
+fn reason_code(r: &Reason) -> i32 {
+    match r {
+        Reason::Rising { .. } => PMTEMP_REASON_RISING,
+        Reason::Falling { .. } => PMTEMP_REASON_FALLING,
+        Reason::Stale { .. } => PMTEMP_REASON_STALE,
+        Reason::Invalid { .. } => PMTEMP_REASON_INVALID,
+        Reason::NoEstimator => PMTEMP_REASON_NO_ESTIMATOR,
+        Reason::Recovered { .. } => PMTEMP_REASON_RECOVERED,
+        Reason::HoldExpired { .. } => PMTEMP_REASON_HOLD_EXPIRED,
+        Reason::UncertaintyTooLarge { .. } => PMTEMP_REASON_UNCERTAINTY_TOO_LARGE,
+    }
+}
+
+/// `fmt::Write` into a fixed C buffer, cut to fit, always NUL-terminated; no allocation.
+struct CText<'a> {
+    buf: &'a mut [c_char; PMTEMP_REASON_TEXT_LEN],
+    len: usize,
+}
+
+impl std::fmt::Write for CText<'_> {
+    fn write_str(&mut self, s: &str) -> std::fmt::Result {
+        for &b in s.as_bytes() {
+            if self.len + 1 >= self.buf.len() {
+                break;
+            }
+            self.buf[self.len] = b as c_char;
+            self.len += 1;
+        }
+        self.buf[self.len] = 0;
+        Ok(())
+    }
+}
+
+fn decision_to_c(d: &Decision) -> PmtempDecision {
+    let mut out = PmtempDecision {
+        level: level_code(d.level),
+        from_level: level_code(d.level),
+        derate_factor: d.derate_factor,
+        t_c: d.t_c.unwrap_or(f64::NAN),
+        uncertainty_c: d.uncertainty_c.unwrap_or(f64::NAN),
+        t_upper_c: d.t_upper_c.unwrap_or(f64::NAN),
+        ..PmtempDecision::default()
+    };
+    if let Some(t) = d.transition {
+        out.from_level = level_code(t.from);
+        out.has_transition = 1;
+        out.reason = reason_code(&t.reason);
+        let mut w = CText {
+            buf: &mut out.reason_text,
+            len: 0,
+        };
+        let _ = std::fmt::Write::write_fmt(&mut w, format_args!("{}", t.reason));
+    }
+    out
+}
+
+/// The [`Reading`] a `pmtemp_reading` describes; `None` for an unknown kind.
+fn reading_from_c(r: &PmtempReading) -> Option<Reading> {
+    let estimate = (r.has_estimate != 0).then_some(r.estimate);
+    Some(match r.kind {
+        PMTEMP_FRESH => Reading::Fresh(estimate?),
+        PMTEMP_INVALID => Reading::Invalid(estimate?),
+        PMTEMP_STALE => Reading::Stale {
+            last: estimate,
+            age: (r.age_ns != PMTEMP_AGE_UNKNOWN).then(|| Duration::from_nanos(r.age_ns)),
+        },
+        PMTEMP_NO_ESTIMATOR => Reading::NoEstimator,
+        _ => return None,
+    })
+}
+
+/// Fills `*out` with the defaults: thresholds NaN (they must be set; `_new` refuses NaN),
+/// `hysteresis_c` 0, `min_derate_factor` 0, fail-safe `PMTEMP_FAIL_SAFE_TRIP`,
+/// `uncertainty_margin_sigmas` 2, `max_uncertainty_c` 5 °C. Returns `PMTEMP_OK` or
+/// `PMTEMP_ERR_NULL`.
+///
+/// # Safety
+/// `out` is NULL or valid for writing a `pmtemp_protection_config`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn pmtemp_protection_config_default(out: *mut PmtempProtectionConfig) -> i32 {
+    if out.is_null() {
+        return PMTEMP_ERR_NULL;
+    }
+    let c = PmtempProtectionConfig::from(&ProtectionConfig::default());
+    // SAFETY: non-NULL and writable per the contract.
+    unsafe { *out = c };
+    PMTEMP_OK
+}
+
+/// Creates a protection state machine (starts in `PMTEMP_LEVEL_FAIL_SAFE`). On success
+/// stores a handle in `*out` and returns `PMTEMP_OK`; a configuration that does not
+/// hold together returns `PMTEMP_ERR_ARGUMENT` and a message naming the field in
+/// `error_buf` (may be NULL).
+///
+/// # Safety
+/// `config` is valid for reading; `out` is valid for writing a pointer; `error_buf` is
+/// NULL or valid for `error_len` bytes.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn pmtemp_protection_new(
+    config: *const PmtempProtectionConfig,
+    out: *mut *mut PmtempProtection,
+    error_buf: *mut c_char,
+    error_len: usize,
+) -> i32 {
+    let result = catch_unwind(AssertUnwindSafe(|| {
+        if config.is_null() || out.is_null() {
+            return Err((PMTEMP_ERR_NULL, "`config` or `out` is NULL".to_string()));
+        }
+        // SAFETY: non-NULL and readable per the contract.
+        let cfg = unsafe { *config }
+            .to_rust()
+            .map_err(|m| (PMTEMP_ERR_ARGUMENT, m))?;
+        let protection = Protection::new(cfg).map_err(|e| (PMTEMP_ERR_ARGUMENT, e.to_string()))?;
+        let handle = Box::into_raw(Box::new(PmtempProtection { protection }));
+        // SAFETY: non-NULL and writable per the contract.
+        unsafe { *out = handle };
+        Ok(())
+    }));
+    let (code, msg) = match result {
+        Ok(Ok(())) => return PMTEMP_OK,
+        Ok(Err(e)) => e,
+        Err(_) => (
+            PMTEMP_ERR_PANIC,
+            "internal panic in pmtemp_protection_new".to_string(),
+        ),
+    };
+    // SAFETY: per the contract on `error_buf`/`error_len`.
+    unsafe { write_message(error_buf, error_len, &msg) };
+    code
+}
+
+/// Feeds one reading (as filled in by `pmtemp_client_latest`/`_wait_next`) observed at
+/// `now_ns` (`CLOCK_MONOTONIC`); fills `*out` and returns the level (>= 0), or a
+/// negative code (`PMTEMP_ERR_NULL`, `PMTEMP_ERR_ARGUMENT` for an unknown
+/// `reading->kind`, or a `FRESH`/`INVALID` one without an estimate). Never allocates.
+///
+/// # Safety
+/// `protection` is a live handle from `pmtemp_protection_new`; `reading` is readable and
+/// `out` writable.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn pmtemp_protection_update_at(
+    protection: *mut PmtempProtection,
+    reading: *const PmtempReading,
+    now_ns: u64,
+    out: *mut PmtempDecision,
+) -> i32 {
+    if protection.is_null() || reading.is_null() || out.is_null() {
+        return PMTEMP_ERR_NULL;
+    }
+    let result = catch_unwind(AssertUnwindSafe(|| {
+        // SAFETY: non-NULL, readable, live handle used by one thread per the contract.
+        let (p, r) = unsafe { (&mut *protection, &*reading) };
+        let reading = reading_from_c(r)?;
+        Some(decision_to_c(&p.protection.update_at(&reading, now_ns)))
+    }));
+    match result {
+        Ok(Some(d)) => {
+            // SAFETY: non-NULL and writable per the contract.
+            unsafe { *out = d };
+            d.level
+        }
+        Ok(None) => PMTEMP_ERR_ARGUMENT,
+        Err(_) => PMTEMP_ERR_PANIC,
+    }
+}
+
+/// `pmtemp_protection_update_at` at `CLOCK_MONOTONIC` now.
+///
+/// # Safety
+/// As for `pmtemp_protection_update_at`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn pmtemp_protection_update(
+    protection: *mut PmtempProtection,
+    reading: *const PmtempReading,
+    out: *mut PmtempDecision,
+) -> i32 {
+    // SAFETY: forwarded contract.
+    unsafe {
+        pmtemp_protection_update_at(protection, reading, crate::clock::monotonic_now_ns(), out)
+    }
+}
+
+/// Releases a protection handle; NULL is ignored.
+///
+/// # Safety
+/// `protection` is NULL or a handle from `pmtemp_protection_new` not yet freed.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn pmtemp_protection_free(protection: *mut PmtempProtection) {
+    if protection.is_null() {
+        return;
+    }
+    let _ = catch_unwind(AssertUnwindSafe(|| {
+        // SAFETY: the pointer came from Box::into_raw in pmtemp_protection_new.
+        drop(unsafe { Box::from_raw(protection) });
+    }));
+}
+
+/// `sizeof(pmtemp_protection_config)` and `sizeof(pmtemp_decision)` as this library
+/// sees them.
+#[unsafe(no_mangle)]
+pub extern "C" fn pmtemp_protection_config_size() -> usize {
+    std::mem::size_of::<PmtempProtectionConfig>()
+}
+
+#[unsafe(no_mangle)]
+pub extern "C" fn pmtemp_protection_decision_size() -> usize {
+    std::mem::size_of::<PmtempDecision>()
+}
+
+const _: () = {
+    assert!(std::mem::size_of::<PmtempProtectionConfig>() == 80);
+    assert!(std::mem::offset_of!(PmtempProtectionConfig, fail_safe) == 40);
+    assert!(std::mem::offset_of!(PmtempProtectionConfig, uncertainty_margin_sigmas) == 64);
+    assert!(std::mem::offset_of!(PmtempProtectionConfig, max_uncertainty_c) == 72);
+    assert!(std::mem::size_of::<PmtempDecision>() == 144);
+    assert!(std::mem::offset_of!(PmtempDecision, derate_factor) == 16);
+    assert!(std::mem::offset_of!(PmtempDecision, t_upper_c) == 40);
+    assert!(std::mem::offset_of!(PmtempDecision, reason_text) == 48);
+};
+
 const _: () = {
     assert!(std::mem::size_of::<PmtempReading>() == 120);
     assert!(std::mem::offset_of!(PmtempReading, estimate) == 16);
@@ -298,5 +687,167 @@ mod tests {
             assert!(*a < 0);
             assert!(codes[i + 1..].iter().all(|b| b != a), "code {a} used twice");
         }
+    }
+
+    fn c_config() -> PmtempProtectionConfig {
+        let mut c = PmtempProtectionConfig::from(&ProtectionConfig::default());
+        // SAFETY: valid out pointer.
+        assert_eq!(
+            unsafe { pmtemp_protection_config_default(&mut c) },
+            PMTEMP_OK
+        );
+        assert_eq!(c.uncertainty_margin_sigmas, 2.0);
+        assert_eq!(c.max_uncertainty_c, 5.0);
+        assert_eq!(c.fail_safe, PMTEMP_FAIL_SAFE_TRIP);
+        assert!(c.warn_c.is_nan());
+        c.warn_c = 100.0;
+        c.derate_c = 120.0;
+        c.trip_c = 140.0;
+        c.hysteresis_c = 5.0;
+        c
+    }
+
+    fn new_protection(c: &PmtempProtectionConfig) -> Result<*mut PmtempProtection, String> {
+        let mut p = std::ptr::null_mut();
+        let mut err = [0 as c_char; 256];
+        // SAFETY: valid pointers and buffer.
+        let rc = unsafe { pmtemp_protection_new(c, &mut p, err.as_mut_ptr(), err.len()) };
+        if rc == PMTEMP_OK {
+            Ok(p)
+        } else {
+            // SAFETY: write_message NUL-terminates.
+            Err(unsafe { CStr::from_ptr(err.as_ptr()) }
+                .to_string_lossy()
+                .into_owned())
+        }
+    }
+
+    fn reading(kind: i32, flags: u32, t_c: f64, sigma_c: f64) -> PmtempReading {
+        PmtempReading {
+            kind,
+            has_estimate: 1,
+            age_ns: 1_000_000,
+            estimate: TemperatureEstimate {
+                flags,
+                t_magnet_filtered_c: t_c,
+                uncertainty_c: sigma_c,
+                ..Default::default()
+            },
+        }
+    }
+
+    fn update(p: *mut PmtempProtection, r: &PmtempReading) -> (i32, PmtempDecision) {
+        let mut d = PmtempDecision::default();
+        // SAFETY: live handle, valid pointers.
+        let rc = unsafe { pmtemp_protection_update_at(p, r, 0, &mut d) };
+        (rc, d)
+    }
+
+    fn text(d: &PmtempDecision) -> String {
+        // SAFETY: NUL-terminated by CText.
+        unsafe { CStr::from_ptr(d.reason_text.as_ptr()) }
+            .to_string_lossy()
+            .into_owned()
+    }
+
+    #[test]
+    fn protection_over_the_c_abi_judges_estimate_plus_margin() {
+        use pmtemp_shared::flags;
+        let p = new_protection(&c_config()).unwrap();
+        let (rc, d) = update(p, &reading(PMTEMP_FRESH, flags::VALID, 96.0, 2.0));
+        assert_eq!(rc, PMTEMP_LEVEL_WARN);
+        assert_eq!(
+            (d.level, d.from_level),
+            (PMTEMP_LEVEL_WARN, PMTEMP_LEVEL_FAIL_SAFE)
+        );
+        assert_eq!(d.has_transition, 1);
+        assert_eq!(d.reason, PMTEMP_REASON_RECOVERED);
+        assert_eq!(text(&d), "Recovered");
+        assert_eq!((d.t_c, d.uncertainty_c, d.t_upper_c), (96.0, 2.0, 100.0));
+        // VALID|TRANSIENT|PREDICTED: used, no transition.
+        let r = reading(
+            PMTEMP_FRESH,
+            flags::VALID | flags::TRANSIENT | flags::PREDICTED,
+            97.0,
+            1.0,
+        );
+        let (rc, d) = update(p, &r);
+        assert_eq!(rc, PMTEMP_LEVEL_WARN);
+        assert_eq!((d.has_transition, d.reason), (0, PMTEMP_REASON_NONE));
+        assert_eq!(text(&d), "");
+        // Too uncertain: fail-safe, with the reason and NaN temperatures.
+        let (rc, d) = update(p, &reading(PMTEMP_FRESH, flags::VALID, 97.0, 6.5));
+        assert_eq!(rc, PMTEMP_LEVEL_FAIL_SAFE);
+        assert_eq!(d.reason, PMTEMP_REASON_UNCERTAINTY_TOO_LARGE);
+        assert_eq!(
+            text(&d),
+            "UncertaintyTooLarge uncertainty_c=6.50 limit_c=5.00"
+        );
+        assert!(d.t_c.is_nan() && d.t_upper_c.is_nan());
+        assert_eq!(d.derate_factor, 0.0);
+        // Stale with unknown age, and bad arguments.
+        let mut r = reading(PMTEMP_STALE, flags::VALID, 97.0, 1.0);
+        r.age_ns = PMTEMP_AGE_UNKNOWN;
+        let (rc, _) = update(p, &r);
+        assert_eq!(rc, PMTEMP_LEVEL_FAIL_SAFE);
+        let (rc, _) = update(p, &reading(42, flags::VALID, 97.0, 1.0));
+        assert_eq!(rc, PMTEMP_ERR_ARGUMENT);
+        let mut r = reading(PMTEMP_FRESH, flags::VALID, 97.0, 1.0);
+        r.has_estimate = 0;
+        assert_eq!(update(p, &r).0, PMTEMP_ERR_ARGUMENT);
+        let mut d = PmtempDecision::default();
+        // SAFETY: NULL arguments are checked.
+        assert_eq!(
+            unsafe { pmtemp_protection_update_at(p, std::ptr::null(), 0, &mut d) },
+            PMTEMP_ERR_NULL
+        );
+        // SAFETY: handle from pmtemp_protection_new, freed once; NULL is ignored.
+        unsafe {
+            pmtemp_protection_free(p);
+            pmtemp_protection_free(std::ptr::null_mut());
+        }
+    }
+
+    #[test]
+    fn c_protection_config_errors_name_the_field() {
+        let mut c = c_config();
+        c.max_uncertainty_c = 0.0;
+        assert!(
+            new_protection(&c)
+                .unwrap_err()
+                .contains("max_uncertainty_c")
+        );
+        let mut c = c_config();
+        c.uncertainty_margin_sigmas = -1.0;
+        assert!(
+            new_protection(&c)
+                .unwrap_err()
+                .contains("uncertainty_margin_sigmas")
+        );
+        let mut c = c_config();
+        c.fail_safe = 7;
+        assert!(new_protection(&c).unwrap_err().contains("fail_safe"));
+        let mut c = c_config();
+        c.trip_c = f64::NAN;
+        assert!(new_protection(&c).unwrap_err().contains("trip_c"));
+        let mut c = c_config();
+        c.fail_safe = PMTEMP_FAIL_SAFE_HOLD_LAST;
+        c.fail_safe_max_hold_ns = 500_000_000;
+        let p = new_protection(&c).unwrap();
+        // SAFETY: handle from pmtemp_protection_new.
+        unsafe { pmtemp_protection_free(p) };
+    }
+
+    #[test]
+    fn reason_text_is_cut_to_fit() {
+        let mut buf = [1 as c_char; PMTEMP_REASON_TEXT_LEN];
+        let mut w = CText {
+            buf: &mut buf,
+            len: 0,
+        };
+        let long = "x".repeat(500);
+        std::fmt::Write::write_str(&mut w, &long).unwrap();
+        assert_eq!(w.len, PMTEMP_REASON_TEXT_LEN - 1);
+        assert_eq!(buf[PMTEMP_REASON_TEXT_LEN - 1], 0);
     }
 }

@@ -226,6 +226,12 @@ fn a_c_program_reads_estimates_through_the_header() {
     assert!(
         stdout.contains("FRESH t_c=77.00 flags=1 age_ns_known=1"),
         "{stdout}"
+    ); // The protection helper through the header: 77 °C (uncertainty 0) reaches warn 75.
+    assert!(
+        stdout.contains(
+            "PROTECTION level=1 from=4 transition=1 factor=1.000 t_upper_c=77.00 reason=Recovered"
+        ),
+        "{stdout}"
     );
 }
 

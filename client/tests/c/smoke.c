@@ -4,6 +4,42 @@
 
 #include <stdio.h>
 
+/* The protection helper on the fresh reading: warn at 75 degC is reached by 77 plus the
+ * margin; prints one PROTECTION line. */
+static int protect(const pmtemp_reading *r) {
+    if (pmtemp_protection_config_size() != sizeof(pmtemp_protection_config) ||
+        pmtemp_protection_decision_size() != sizeof(pmtemp_decision)) {
+        fprintf(stderr, "protection header does not match the library\n");
+        return 8;
+    }
+    pmtemp_protection_config cfg;
+    pmtemp_protection_config_default(&cfg);
+    if (cfg.uncertainty_margin_sigmas != PMTEMP_DEFAULT_UNCERTAINTY_MARGIN_SIGMAS ||
+        cfg.max_uncertainty_c != PMTEMP_DEFAULT_MAX_UNCERTAINTY_C) {
+        fprintf(stderr, "unexpected protection defaults\n");
+        return 9;
+    }
+    char err[256];
+    pmtemp_protection *p = NULL;
+    if (pmtemp_protection_new(&cfg, &p, err, sizeof err) != PMTEMP_ERR_ARGUMENT) {
+        fprintf(stderr, "thresholds left NaN were accepted\n");
+        return 10;
+    }
+    cfg.warn_c = 75.0;
+    cfg.derate_c = 90.0;
+    cfg.trip_c = 100.0;
+    if (pmtemp_protection_new(&cfg, &p, err, sizeof err) != PMTEMP_OK) {
+        fprintf(stderr, "protection_new: %s\n", err);
+        return 11;
+    }
+    pmtemp_decision d;
+    int32_t level = pmtemp_protection_update(p, r, &d);
+    printf("PROTECTION level=%d from=%d transition=%u factor=%.3f t_upper_c=%.2f reason=%s\n",
+           level, d.from_level, d.has_transition, d.derate_factor, d.t_upper_c, d.reason_text);
+    pmtemp_protection_free(p);
+    return level == PMTEMP_LEVEL_WARN && d.reason == PMTEMP_REASON_RECOVERED ? 0 : 12;
+}
+
 int main(int argc, char **argv) {
     if (argc != 2) {
         fprintf(stderr, "usage: smoke NAMESPACE\n");
@@ -37,7 +73,7 @@ int main(int argc, char **argv) {
             printf("FRESH t_c=%.2f flags=%u age_ns_known=%d\n", r.estimate.t_magnet_filtered_c,
                    r.estimate.flags, r.age_ns != PMTEMP_AGE_UNKNOWN);
             pmtemp_client_free(c);
-            return 0;
+            return protect(&r);
         }
     }
     fprintf(stderr, "no fresh estimate, last kind %d\n", rc);
