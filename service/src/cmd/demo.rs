@@ -45,15 +45,6 @@ pub const DEMO_TOLERANCE_C: f64 = 8.0;
 /// counted, and fails the demo, whether or not the hold kept the factor.
 const FAIL_SAFE_HOLD_MS: u64 = 1000;
 
-/// The protection client judges `estimate + MARGIN_SIGMAS · uncertainty_c` (the client
-/// library's default, `ProtectionConfig::DEFAULT_UNCERTAINTY_MARGIN_SIGMAS`).
-const MARGIN_SIGMAS: f64 = 2.0;
-
-/// The protection client fails safe above this one-sigma uncertainty, °C (the client
-/// library's default, `ProtectionConfig::DEFAULT_MAX_UNCERTAINTY_C`, which equals the
-/// estimator's default `max_valid_uncertainty_c`).
-const MAX_UNCERTAINTY_C: f64 = 5.0;
-
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Simulation scenario the producer runs (built-in name or TOML file).
@@ -66,6 +57,15 @@ pub struct Args {
     pub derate_c: f64,
     #[arg(long, default_value_t = 110.0)]
     pub trip_c: f64,
+    /// The protection client judges estimate + this many one-sigma uncertainties (the
+    /// client library's default, `ProtectionConfig::DEFAULT_UNCERTAINTY_MARGIN_SIGMAS`).
+    #[arg(long, default_value_t = 2.0)]
+    pub margin_sigmas: f64,
+    /// The protection client fails safe above this one-sigma uncertainty, °C (the client
+    /// library's default, `ProtectionConfig::DEFAULT_MAX_UNCERTAINTY_C`, equal to the
+    /// estimator's default `max_valid_uncertainty_c`).
+    #[arg(long, default_value_t = 5.0)]
+    pub max_uncertainty_c: f64,
     /// Seconds between printed lines.
     #[arg(long, default_value_t = 1.0)]
     pub print_every: f64,
@@ -470,9 +470,9 @@ fn run_pipeline(
             s("--fail-safe"),
             format!("hold:{FAIL_SAFE_HOLD_MS}"),
             s("--margin-sigmas"),
-            MARGIN_SIGMAS.to_string(),
+            args.margin_sigmas.to_string(),
             s("--max-uncertainty-c"),
-            MAX_UNCERTAINTY_C.to_string(),
+            args.max_uncertainty_c.to_string(),
             s("--max-age-ms"),
             s("100"),
             s("--print-every-ms"),
@@ -520,8 +520,8 @@ fn run_pipeline(
         args.warn_c,
         args.derate_c,
         args.trip_c,
-        MARGIN_SIGMAS,
-        MAX_UNCERTAINTY_C,
+        args.margin_sigmas,
+        args.max_uncertainty_c,
         FAIL_SAFE_HOLD_MS as f64 / 1000.0
     );
     println!(
