@@ -1080,6 +1080,7 @@ mod tests {
                 flags: flags::VALID | extra,
                 t_magnet_filtered_c: 60.0,
                 uncertainty_c: 3.0,
+                sample_timestamp_ns: 1000 * MS,
                 publish_timestamp_ns: 1000 * MS,
                 ..Default::default()
             };
