@@ -454,6 +454,7 @@ impl Default for State {
 struct Block {
     started: bool,
     start_ns: u64,
+    last_ns: u64,
     samples: u32,
     usable: u32,
     raw_sum_c: f64,
@@ -974,6 +975,15 @@ impl Estimator {
     fn fuse(&mut self, sample: &InverterSample, e: &Evaluated) {
         let ts = sample.timestamp_ns;
         let period_ns = self.sample_period_hint_ns();
+        if self.fusion.block.started
+            && ts > self.fusion.block.last_ns.saturating_add(self.max_gap_ns)
+        {
+            // A gap: the block ends at its own last sample, so a measurement taken before
+            // the gap is never dated after it.
+            let block = self.fusion.block;
+            self.fusion.block = Block::default();
+            self.run_filter(block.last_ns, &block);
+        }
         let fu = &mut self.fusion;
         if fu.block.started && ts < fu.block.start_ns {
             // Time went backwards: this block's times mean nothing.
@@ -988,6 +998,7 @@ impl Estimator {
         }
         let b = &mut fu.block;
         b.samples += 1;
+        b.last_ns = ts;
         if e.usable {
             b.usable += 1;
             b.raw_sum_c += e.raw_c;

@@ -103,16 +103,10 @@ fn cases() -> Vec<Case> {
             flag: flags::BAD_INPUT,
             needs: 0,
         },
-        Case {
-            // Within every input limit, but eq. (3) gives hundreds of °C: implausible.
-            name: "vq_ref_v halved (implausible temperature)",
-            bad: |s, _| InverterSample {
-                vq_ref_v: s.vq_ref_v * 0.5,
-                ..s
-            },
-            flag: flags::BAD_INPUT,
-            needs: 0,
-        },
+        // Not here: one sample within every input limit whose eq. (3) value is
+        // implausible. A single raw value cannot be told from the 6·fe ripple, so
+        // plausibility is judged on a pre-filtered value; a held implausible vq* is
+        // refused in `tables/tests/estimator_transient.rs`.
         Case {
             name: "timestamp 10 ms before the previous sample",
             bad: |s, prev| InverterSample {
@@ -260,9 +254,11 @@ fn bad_samples_are_counted_never_valid_and_the_daemon_carries_on() {
     assert_eq!(status.samples_lost, 9);
     assert_eq!(status.samples_invalid, expected_invalid);
 
-    // A timestamp far in the future: the filter restarts (gap beyond max_sample_gap_s);
-    // the next, normal, sample then goes back in time. Neither may be VALID, and the
-    // estimate only becomes VALID again after a full settling time.
+    // A timestamp far in the future, then a normal sample, which goes back in time.
+    // The voltage-model filters restart at the gap; the fusion filter predicts across it
+    // (its block ends before the gap) and, when time goes back, carries on from what it
+    // knew. The sample back from the future is OUT_OF_ORDER and never VALID; the estimate
+    // is VALID again within a fusion block and stays near the settled value.
     let base = f.next_good();
     let future = InverterSample {
         timestamp_ns: base.timestamp_ns + 3_600_000_000_000,
@@ -270,19 +266,14 @@ fn bad_samples_are_counted_never_valid_and_the_daemon_carries_on() {
     };
     let after = f.next_good();
     let got = f.feed(&mut d, &[future, after]);
-    assert!(!got[0].is_valid(), "future timestamp: {:?}", got[0]);
     assert!(!got[1].is_valid(), "back from the future: {:?}", got[1]);
     assert_ne!(got[1].flags & flags::OUT_OF_ORDER, 0, "{:?}", got[1]);
     expected_invalid += 1; // the sample after the jump is out of order
-    let resettle = f.feed_good(&mut d, settle_samples() - 100);
-    let early = resettle.iter().position(|e| e.is_valid());
+    let back = f.feed_until_valid(&mut d, 2000, "after the future timestamp");
     assert!(
-        early.is_none(),
-        "VALID {early:?} samples after a restarted filter: {:?}\n{}",
-        early.map(|k| (resettle[k.saturating_sub(1)], resettle[k])),
-        d.output()
+        (back.t_magnet_filtered_c - settled.t_magnet_filtered_c).abs() < 5.0,
+        "after the future timestamp: {back:?} (settled {settled:?})"
     );
-    f.feed_until_valid(&mut d, 2000, "after the future timestamp");
 
     let status = f
         .observer

@@ -285,7 +285,16 @@ fn two_producers_publishing_at_once_are_a_fault_naming_both_and_never_valid() {
             e.t_magnet_filtered_c
         );
     }
-    let st = obs.last_status.expect("status");
+    // The status is published at its own period, and the fault clears one staleness
+    // timeout after the last mixed sample: wait for it rather than read the last one.
+    let st = obs
+        .wait_status(Duration::from_secs(10), |s| {
+            s.drive_state() == DriveState::Running
+        })
+        .unwrap_or_else(|| {
+            let st = obs.last_status.expect("status");
+            panic!("still {:?}: {}", st.drive_state(), st.last_error())
+        });
     assert_eq!(st.drive_state(), DriveState::Running, "{}", st.last_error());
     p1.terminate(Duration::from_secs(10));
     daemon.terminate(Duration::from_secs(10));
