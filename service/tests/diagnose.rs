@@ -23,9 +23,13 @@ use pmtemp_tables::diagnosis::{self, Diagnosis, DiagnosisInput, DiagnosisOptions
 use pmtemp_tables::recording::Recording;
 use pmtemp_tables::{CalibratedModel, EstimatorConfig};
 
+/// The error with and without the effect is compared over the same samples: the
+/// validity limit on the error bar is lifted (the model without the effect knows it is
+/// unsure far from its calibration conditions, and would hide its worst samples).
 fn config() -> EstimatorConfig {
     EstimatorConfig {
         filter_time_constant_s: 0.3,
+        max_valid_uncertainty_c: 1000.0,
         ..EstimatorConfig::default()
     }
 }
@@ -92,10 +96,7 @@ fn held_out(model: &CalibratedModel, rec: &Recording) -> (f64, f64) {
     let s = score(model, &setup(), rec, Path::new("held-out"), &segs)
         .unwrap()
         .unwrap();
-    // Not 100 %: before the effect is added, a winding far from its calibration
-    // temperature widens the Ra sigma, and estimates whose error bar exceeds
-    // `max_valid_uncertainty_c` are not VALID (88.5 % on validate-winding).
-    assert!(s.all.coverage > 0.8, "coverage {:.3}", s.all.coverage);
+    assert!(s.all.coverage > 0.9, "coverage {:.3}", s.all.coverage);
     (s.all.rms_c, s.all.max_abs_c)
 }
 
