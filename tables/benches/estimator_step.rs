@@ -1,5 +1,7 @@
 //! Cost of one `Estimator::step` with two voltage-error tables on a realistic grid
-//! (6 speeds × 9 id × 13 iq, with inverter models), on the fully evaluated path.
+//! (6 speeds × 9 id × 13 iq, with inverter models), on the fully evaluated path, with
+//! the fusion filter (default settings: one Kalman step per 20 ms block, included in
+//! the mean per sample).
 //!
 //! `cargo bench -p pmtemp-tables --bench estimator_step`
 //!
@@ -149,16 +151,24 @@ fn bench<M: Measurement + 'static>(c: &mut Criterion<M>, clock: &str) {
         let config = EstimatorConfig {
             selection,
             settle_time_s: 0.0,
+            // This model's parameter sigmas put the error bar above the default 5 °C
+            // limit; the cost of a valid step is what is measured.
+            max_valid_uncertainty_c: 50.0,
             ..EstimatorConfig::default()
         };
         let mut est = Estimator::new(m.clone(), config).unwrap();
         let mut k = 0usize;
         let mut ts = 1_000_000_000u64;
-        // Check outside the timing that the benchmarked path is the valid one.
-        let probe = est.step(&InverterSample {
-            timestamp_ns: ts,
-            ..samples[0]
-        });
+        // Check outside the timing that the benchmarked path is the valid one: the
+        // fusion filter starts with its first 20 ms block of measurements.
+        let mut probe = Default::default();
+        for sample in samples.iter().take(1000) {
+            ts += 100_000;
+            probe = est.step(&InverterSample {
+                timestamp_ns: ts,
+                ..*sample
+            });
+        }
         assert!(probe.is_valid(), "flags {:#x}", probe.flags);
         c.bench_function(&format!("{name}/{clock}"), |b| {
             b.iter(|| {
