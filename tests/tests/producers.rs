@@ -362,3 +362,24 @@ fn two_producers_on_the_uds_transport_are_a_fault_naming_both() {
     p1.terminate(Duration::from_secs(10));
     daemon.terminate(Duration::from_secs(10));
 }
+
+/// SIGTERM ends a producer promptly, both while it publishes and while it waits for its
+/// first subscriber (issue 18 asks for 100 ms; measured 7 ms by hand, see the README).
+/// The bound here is loose because this machine freezes for up to 100 ms by itself.
+#[test]
+fn sigterm_ends_a_producer_promptly_publishing_or_waiting() {
+    let _turn = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let motor = scenario(dir.path(), "term", 60.0);
+    for wait in [false, true] {
+        let ns = unique_namespace("term");
+        let mut p = producer(dir.path(), &ns, "producer", &motor, wait);
+        std::thread::sleep(Duration::from_millis(500));
+        assert!(p.try_status().is_none(), "ended by itself\n{}", p.output());
+        let asked = Instant::now();
+        let status = p.terminate(Duration::from_millis(500));
+        let took = asked.elapsed();
+        assert!(status.success(), "wait {wait}: {status:?}\n{}", p.output());
+        println!("wait_for_subscribers {wait}: exited {took:?} after SIGTERM");
+    }
+}

@@ -296,7 +296,19 @@ pub fn run(
 ) -> Result<ProducerSummary> {
     let names = ServiceNames::new(&opts.namespace, opts.drive_id);
     let stopped = || stop.load(Ordering::Relaxed);
-    let mut sink = Sink::open(opts, &names, &stopped)?;
+    let mut sink = match Sink::open(opts, &names, &stopped) {
+        Ok(sink) => sink,
+        // SIGTERM while waiting for the daemon is a requested end, not a failure.
+        Err(_) if stopped() => {
+            return Ok(ProducerSummary {
+                drive_id: opts.drive_id,
+                rate_hz: 1e9 / opts.pacing.period_ns().max(1) as f64,
+                end: "signal".into(),
+                ..Default::default()
+            });
+        }
+        Err(e) => return Err(e),
+    };
 
     ipc::minimise_timer_slack();
     let period_ns = opts.pacing.period_ns().max(1);
