@@ -652,15 +652,6 @@ impl Estimator {
         self.fusion = Fusion::new(filter);
     }
 
-    /// The fusion filter's winding temperature estimate, °C (NaN before it started).
-    pub fn winding_estimate_c(&self) -> f64 {
-        if self.fusion.filter.is_ready() {
-            self.fusion.filter.winding_c()
-        } else {
-            f64::NAN
-        }
-    }
-
     /// Processes one sample (see the module docs for exactly what is output).
     pub fn step(&mut self, sample: &InverterSample) -> TemperatureEstimate {
         let mut out = TemperatureEstimate {

@@ -83,10 +83,6 @@ impl FusionFilter {
         self.ready
     }
 
-    pub fn has_thermal_model(&self) -> bool {
-        self.dynamics.is_some()
-    }
-
     /// Forgets the state (not the model).
     pub fn reset(&mut self) {
         *self = Self::new(self.dynamics, self.noise);
@@ -110,10 +106,6 @@ impl FusionFilter {
 
     pub fn magnet_c(&self) -> f64 {
         self.x[0]
-    }
-
-    pub fn winding_c(&self) -> f64 {
-        self.x[1]
     }
 
     /// Variance of the magnet temperature, K².
@@ -171,15 +163,13 @@ impl FusionFilter {
         }
     }
 
-    /// Measurement of the magnet temperature with variance `r_k2`; returns the
-    /// innovation.
-    pub fn update_magnet(&mut self, z_c: f64, r_k2: f64) -> f64 {
+    /// Measurement of the magnet temperature with variance `r_k2`.
+    pub fn update_magnet(&mut self, z_c: f64, r_k2: f64) {
         let innovation = z_c - self.x[0];
         let s = self.p[(0, 0)] + r_k2;
         if s > 0.0 && innovation.is_finite() {
             self.scalar_update(0, innovation, s);
         }
-        innovation
     }
 
     /// Measurement of the winding temperature with variance `r_k2`.
