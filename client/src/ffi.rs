@@ -80,6 +80,27 @@ fn error_code(e: &ClientError) -> i32 {
     }
 }
 
+/// The return code of a constructor's guarded body; a failure's message (or that of a
+/// caught panic in `function`) goes to `error_buf`.
+///
+/// # Safety
+/// `error_buf` is NULL or valid for writing `error_len` bytes.
+unsafe fn return_code(
+    result: std::thread::Result<Result<(), (i32, String)>>,
+    function: &str,
+    error_buf: *mut c_char,
+    error_len: usize,
+) -> i32 {
+    let (code, msg) = match result {
+        Ok(Ok(())) => return PMTEMP_OK,
+        Ok(Err(e)) => e,
+        Err(_) => (PMTEMP_ERR_PANIC, format!("internal panic in {function}")),
+    };
+    // SAFETY: per this function's contract.
+    unsafe { write_message(error_buf, error_len, &msg) };
+    code
+}
+
 /// Copies `msg` NUL-terminated into `buf` (cut to fit); does nothing for a NULL buffer.
 ///
 /// # Safety
@@ -173,17 +194,8 @@ pub unsafe extern "C" fn pmtemp_client_connect(
         unsafe { *out = handle };
         Ok(())
     }));
-    let (code, msg) = match result {
-        Ok(Ok(())) => return PMTEMP_OK,
-        Ok(Err(e)) => e,
-        Err(_) => (
-            PMTEMP_ERR_PANIC,
-            "internal panic in pmtemp_client_connect".to_string(),
-        ),
-    };
     // SAFETY: per the contract on `error_buf`/`error_len`.
-    unsafe { write_message(error_buf, error_len, &msg) };
-    code
+    unsafe { return_code(result, "pmtemp_client_connect", error_buf, error_len) }
 }
 
 /// Shared body of `_latest` and `_wait_next`.
@@ -555,17 +567,8 @@ pub unsafe extern "C" fn pmtemp_protection_new(
         unsafe { *out = handle };
         Ok(())
     }));
-    let (code, msg) = match result {
-        Ok(Ok(())) => return PMTEMP_OK,
-        Ok(Err(e)) => e,
-        Err(_) => (
-            PMTEMP_ERR_PANIC,
-            "internal panic in pmtemp_protection_new".to_string(),
-        ),
-    };
     // SAFETY: per the contract on `error_buf`/`error_len`.
-    unsafe { write_message(error_buf, error_len, &msg) };
-    code
+    unsafe { return_code(result, "pmtemp_protection_new", error_buf, error_len) }
 }
 
 /// Feeds one reading (as filled in by `pmtemp_client_latest`/`_wait_next`) observed at
