@@ -138,9 +138,16 @@ fn closes_the_loop(scenario: &str, held_out_overrides: &str, effect: &str, chann
         d.after
     );
 
+    // The effect on its own: the tables' sigma as calibrated (the diagnosis also
+    // raises it to the held-out ΔVq error, which changes the filter's weighting; see
+    // `held_out_sigma_makes_the_uncertainty_honest`).
+    let mut with_effect = d.model.clone();
+    for (t, b) in with_effect.tables.iter_mut().zip(&base.tables) {
+        t.sigma_v = b.sigma_v;
+    }
     let separate = sim(scenario, &format!("seed = 43\n{held_out_overrides}"));
     let (rms0, max0) = held_out(base, &separate);
-    let (rms1, max1) = held_out(&d.model, &separate);
+    let (rms1, max1) = held_out(&with_effect, &separate);
     println!(
         "{scenario}, separate held-out recording: RMS {rms0:.2} → {rms1:.2} °C, max |e| {max0:.2} → {max1:.2} °C ({:.1}×)",
         max0 / max1
@@ -200,7 +207,14 @@ fn nothing_is_added_without_an_extra_effect() {
         "invented {:?}",
         d.effect.as_ref().map(|e| &e.name)
     );
-    assert_eq!(&d.model, base);
+    // Nothing added; only each table's sigma may be raised to its held-out error.
+    let mut unchanged = d.model.clone();
+    for (t, u) in unchanged.tables.iter_mut().zip(&d.sigma_updates) {
+        assert_eq!(u.written_v, u.calibrated_v.max(u.held_out_v), "{u:?}");
+        assert_eq!(t.sigma_v, u.written_v);
+        t.sigma_v = u.calibrated_v;
+    }
+    assert_eq!(&unchanged, base);
     for c in d.candidates.iter().take(5) {
         println!(
             "validate-varying: {} {:.1} % — {}",
@@ -260,6 +274,17 @@ fn the_command_adds_the_effect_and_a_second_run_adds_nothing() {
     let (b, a) = (&j["before"], &j["after"]);
     assert!(a["max_abs_c"].as_f64().unwrap() * 3.0 <= b["max_abs_c"].as_f64().unwrap());
     assert!(a["rms_c"].as_f64().unwrap() < b["rms_c"].as_f64().unwrap());
+    // Each table's sigma is at least its held-out ΔVq error on these recordings.
+    for u in j["sigma_v"].as_array().unwrap() {
+        let (c, w) = (
+            u["calibrated_v"].as_f64().unwrap(),
+            u["written_v"].as_f64().unwrap(),
+        );
+        assert!(w >= c, "{u}");
+        if let Some(h) = u["held_out_v"].as_f64() {
+            assert_eq!(w, c.max(h), "{u}");
+        }
+    }
     let h = &j["holdout"][0];
     let (hb, ha) = (
         h["before"]["max_abs_c"].as_f64().unwrap(),
@@ -314,10 +339,15 @@ fn the_command_adds_the_effect_and_a_second_run_adds_nothing() {
     let j: serde_json::Value = serde_json::from_str(&stdout).unwrap();
     assert!(j["effect"].is_null(), "{}", j["effect"]);
     assert_eq!(j["before"], j["after"]);
-    assert_eq!(
-        std::fs::read(p("tables3.pmtt")).unwrap(),
-        std::fs::read(p("tables2.pmtt")).unwrap()
-    );
+    // What is written differs from the input at most in the tables' sigma, which the
+    // residual on these recordings may raise once more (it never lowers it).
+    let mut again = CalibratedModel::load(&p("tables3.pmtt")).unwrap();
+    for (t, before) in again.tables.iter_mut().zip(&extended.tables) {
+        assert!(t.sigma_v >= before.sigma_v);
+        t.sigma_v = before.sigma_v;
+    }
+    again.created = extended.created.clone();
+    assert_eq!(again, extended);
 }
 
 /// Issue 12: a 2 kHz recording with 0.5 s holds (and 0.4 s) is diagnosed on the same
@@ -373,4 +403,76 @@ fn short_holds_at_2_khz_are_diagnosed_on_calibrations_segments() {
         println!("{scenario}: pmtemp diagnose used {used} segments");
         assert!(used >= 20, "{scenario}: {stdout}");
     }
+}
+
+/// Issue 12: calibration's `sigma_v` is cross-validated between its own points and
+/// knows nothing of conditions the bench did not have (the drive cycle's heatsink runs
+/// 22 K warmer than the calibration's). Diagnosing one drive-cycle recording raises
+/// each table's sigma to the residual left there; on another recording of the cycle
+/// (other noise) the truth then lies within ±2σ far more often.
+#[test]
+#[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
+fn held_out_sigma_makes_the_uncertainty_honest() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).display().to_string();
+    for (file, seed) in [("dc.pmrec", "71"), ("dc-43.pmrec", "43")] {
+        let (ok, _, stderr) = run(&[
+            "simulate",
+            "--scenario",
+            "drive-cycle-2k",
+            "--set",
+            &format!("seed={seed}"),
+            "--out",
+            &p(file),
+        ]);
+        assert!(ok, "{stderr}");
+    }
+    let (ok, stdout, stderr) = run(&[
+        "diagnose",
+        "--tables",
+        "builtin",
+        "--data",
+        &p("dc.pmrec"),
+        "--out",
+        &p("diagnosed.pmtt"),
+        "--json",
+        "--quiet",
+    ]);
+    assert!(ok, "{stderr}");
+    let j: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let raised = j["sigma_v"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|u| u["written_v"].as_f64() > u["calibrated_v"].as_f64());
+    assert!(raised, "{}", j["sigma_v"]);
+    let score = |tables: &str| {
+        let (ok, stdout, stderr) = run(&[
+            "estimate",
+            "--tables",
+            tables,
+            "--data",
+            &p("dc-43.pmrec"),
+            "--out",
+            &p("est.csv"),
+            "--json",
+        ]);
+        assert!(ok, "{stderr}");
+        let e: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+        let c = &e["continuous"];
+        (
+            c["uncertainty"]["within_2_sigma"].as_f64().unwrap(),
+            c["valid_error"]["rms_c"].as_f64().unwrap(),
+        )
+    };
+    let (inside0, rms0) = score("builtin");
+    let (inside1, rms1) = score(&p("diagnosed.pmtt"));
+    println!(
+        "drive cycle, other noise: within ±2σ {:.1} % → {:.1} %, RMS {rms0:.2} → {rms1:.2} °C",
+        100.0 * inside0,
+        100.0 * inside1
+    );
+    assert!(inside0 < 0.5, "{inside0}");
+    assert!(inside1 >= 0.9, "{inside1}");
+    assert!(rms1 * 2.0 < rms0, "{rms0} → {rms1}");
 }

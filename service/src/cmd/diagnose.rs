@@ -238,11 +238,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     drop(inputs);
     drop(recs);
 
-    if let Some(effect) = &d.effect {
+    let sigma_raised = d.sigma_updates.iter().any(|u| u.written_v > u.calibrated_v);
+    if d.effect.is_some() || sigma_raised {
+        let what = match &d.effect {
+            Some(effect) => format!("added `{}`", effect.name),
+            None => "raised the tables' sigma to their held-out error".to_string(),
+        };
         d.model.created = CreationInfo::now(format!(
-            "{}; pmtemp diagnose added `{}` from {}",
+            "{}; pmtemp diagnose {what} from {}",
             model.created.source,
-            effect.name,
             d.recordings.join(", ")
         ));
         d.model
@@ -345,6 +349,13 @@ pub fn summary_json(d: &Diagnosis, holdouts: &[HoldoutResult], args: &Args) -> s
         "effect": effect,
         "before": summary_numbers(&d.before),
         "after": summary_numbers(&d.after),
+        "sigma_v": d.sigma_updates.iter().map(|u| serde_json::json!({
+            "table_c": u.calibration_temp_c,
+            "calibrated_v": finite(u.calibrated_v),
+            "held_out_v": finite(u.held_out_v),
+            "segments": u.segments,
+            "written_v": finite(u.written_v),
+        })).collect::<Vec<_>>(),
         "held_out": format!(
             "steady samples of {} time blocks per recording, each estimated with a model fitted without it",
             d.options.folds
@@ -481,6 +492,21 @@ pub fn summary_text(d: &Diagnosis, holdouts: &[HoldoutResult]) -> String {
                 d.segments_after.max_abs_c
             );
         }
+    }
+    for u in &d.sigma_updates {
+        let _ = writeln!(
+            s,
+            "{} °C table: ΔVq sigma {:.4} V from calibration, {} held out here ({} segments); written {:.4} V",
+            u.calibration_temp_c,
+            u.calibrated_v,
+            if u.held_out_v.is_finite() {
+                format!("{:.4} V", u.held_out_v)
+            } else {
+                "not measurable".to_string()
+            },
+            u.segments,
+            u.written_v
+        );
     }
     let _ = writeln!(
         s,

@@ -296,9 +296,78 @@ pub struct Diagnosis {
     pub before: ErrorSummary,
     /// The fold models on the same rows (equal to before without an effect).
     pub after: ErrorSummary,
-    /// The input model with the effect appended (the input model without one).
+    /// Per table: its `sigma_v` from calibration and the held-out ΔVq error on these
+    /// recordings; the written model carries the larger of both.
+    pub sigma_updates: Vec<SigmaUpdate>,
+    /// The input model with the effect appended (the input model without one), each
+    /// table's `sigma_v` raised to its held-out error.
     #[serde(skip)]
     pub model: CalibratedModel,
+}
+
+/// A table's ΔVq sigma before and after the diagnosis.
+///
+/// Calibration's `sigma_v` is cross-validated between the calibration's own points, so
+/// it cannot see what differs on other recordings (an undeclared effect the extension
+/// does not fully describe, conditions the bench never had). The residual left on the
+/// diagnosis recordings — held out by time block when an effect was fitted, never
+/// used by calibration at all otherwise — is that error, and the estimator's
+/// `uncertainty_c` maps it to °C per operating point through the eq. (3) sensitivity
+/// (paper, Table 1).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SigmaUpdate {
+    pub calibration_temp_c: f64,
+    /// `sigma_v` of the input model.
+    pub calibrated_v: f64,
+    /// RMS of the held-out residual in volts of ΔVq (NaN: too few segments).
+    pub held_out_v: f64,
+    /// Segments behind `held_out_v`.
+    pub segments: usize,
+    /// `sigma_v` of the written model.
+    pub written_v: f64,
+}
+
+/// Fewest segments of one table that give it a held-out sigma.
+const MIN_SIGMA_SEGMENTS: usize = 10;
+
+/// Raises each table's `sigma_v` to the RMS of `residual_c` (in volts) over the points
+/// that table decided.
+fn held_out_sigmas(
+    model: &mut CalibratedModel,
+    points: &[SegmentPoint],
+    residual_c: impl Fn(&SegmentPoint) -> f64,
+) -> Vec<SigmaUpdate> {
+    model
+        .tables
+        .iter_mut()
+        .enumerate()
+        .map(|(t, table)| {
+            let (mut ss, mut n) = (0.0, 0usize);
+            for p in points.iter().filter(|p| p.table == t) {
+                let e_v = residual_c(p) * p.volts_per_kelvin;
+                if e_v.is_finite() {
+                    ss += e_v * e_v;
+                    n += 1;
+                }
+            }
+            let held_out_v = if n >= MIN_SIGMA_SEGMENTS {
+                (ss / n as f64).sqrt().abs()
+            } else {
+                f64::NAN
+            };
+            let calibrated_v = table.sigma_v;
+            if held_out_v > table.sigma_v {
+                table.sigma_v = held_out_v;
+            }
+            SigmaUpdate {
+                calibration_temp_c: table.calibration_temp_c,
+                calibrated_v,
+                held_out_v,
+                segments: n,
+                written_v: table.sigma_v,
+            }
+        })
+        .collect()
 }
 
 /// A sample with the segment's mean of every channel; `aux_names[k]` fills slot k.
@@ -1183,6 +1252,7 @@ pub fn diagnose(
         effect: None,
         before: ErrorSummary::default(),
         after: ErrorSummary::default(),
+        sigma_updates: Vec::new(),
         model: model.clone(),
     };
 
@@ -1350,6 +1420,14 @@ pub fn diagnose(
     }
     progress.end();
     diagnosis.candidates = results.into_iter().map(|(r, _)| r).collect();
+    let found = diagnosis.effect.is_some();
+    diagnosis.sigma_updates = held_out_sigmas(&mut diagnosis.model, &diagnosis.points, |p| {
+        if found {
+            p.residual_after_c
+        } else {
+            p.residual_c
+        }
+    });
     Ok(diagnosis)
 }
 
