@@ -75,7 +75,8 @@
 //!   until the first measurement after construction or [`Estimator::reset`].
 //! * `uncertainty_c`: one sigma. The voltage model's systematic part is the
 //!   sensitivity of eq. (3) at the operating point times the model's sigmas (the
-//!   table's `sigma_v`, weighted in blend mode, and the parameter set's
+//!   table's `sigma_v` — cross-validated by calibration, raised by `pmtemp diagnose` to
+//!   the error held out on other recordings — weighted in blend mode, and the parameter set's
 //!   `parameter_sigma_pct`) in quadrature, low-passed like the estimate (the errors it
 //!   describes are systematic and do not average out); with fusion the filter's own
 //!   variance is added to it in quadrature, so it grows while the thermal model
