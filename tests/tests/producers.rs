@@ -383,3 +383,119 @@ fn sigterm_ends_a_producer_promptly_publishing_or_waiting() {
         println!("wait_for_subscribers {wait}: exited {took:?} after SIGTERM");
     }
 }
+
+/// Issue 18's case in full: two producers on one drive for 60 s, each stalling for
+/// 100 ms at random moments (SIGSTOP/SIGCONT, as a loaded machine does), so that their
+/// sequences cross again and again. No estimate of a sample from the moment the second
+/// producer published is VALID, and the drive stays in `Fault` throughout.
+#[test]
+fn two_producers_with_random_stalls_never_give_a_valid_estimate_in_60_s() {
+    let _turn = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let ns = unique_namespace("stalls");
+    let names = ServiceNames::new(&ns, 0);
+    let long = |name: &str, magnet_c: f64| {
+        let text = std::fs::read_to_string(scenario(dir.path(), name, magnet_c))
+            .unwrap()
+            .replace("hold_s = 60", "hold_s = 120");
+        let path = dir.path().join(format!("{name}-long.toml"));
+        std::fs::write(&path, text).unwrap();
+        path.display().to_string()
+    };
+    let (cool, hot) = (long("cool", 60.0), long("hot", 95.0));
+    let node = ipc::create_node("pmtemp-test-foreign").unwrap();
+    let samples_svc = two_publisher_samples_service(&node, &names);
+    let samples = ipc::sample_subscriber(&samples_svc).unwrap();
+    let config = write_daemon_config(dir.path(), &ns, "builtin", DAEMON_TOP, "");
+    let mut daemon = serve(dir.path(), "daemon", &config, false);
+    let mut obs = Observer::new(&ns, 0, false);
+    obs.wait_daemon(&mut daemon, Duration::from_secs(20));
+    let mut p1 = producer(dir.path(), &ns, "producer-1", &cool, false);
+    valid_after(&mut obs, 0, 20, "the first producer alone", &[&daemon, &p1]);
+
+    let mut p2 = producer(dir.path(), &ns, "producer-2", &hot, false);
+    // The second publisher's first sample: from then on the stream is mixed.
+    let mut first_publisher = None;
+    let mut mixed_from_ns: Option<u64> = None;
+    let mut estimates: Vec<TemperatureEstimate> = Vec::new();
+    let mut drain = |obs: &mut Observer, estimates: &mut Vec<TemperatureEstimate>| {
+        while let Ok(Some(s)) = samples.receive() {
+            let id = s.header().publisher_id().value();
+            if id != *first_publisher.get_or_insert(id) && mixed_from_ns.is_none() {
+                mixed_from_ns = Some(s.payload().timestamp_ns);
+            }
+        }
+        obs.drain_estimates(estimates);
+        obs.poll_status();
+        mixed_from_ns
+    };
+    let _rt = pmtemp_tests::realtime_thread(30);
+    let end = Instant::now() + Duration::from_secs(20);
+    while drain(&mut obs, &mut estimates).is_none() {
+        assert!(Instant::now() < end, "the second producer never published");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    // Random stalls: xorshift seeded from the clock (printed, to replay a failure).
+    let mut seed = ipc::now_ns() | 1;
+    println!("stall seed {seed}");
+    let mut next = move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        seed
+    };
+    let (mut stalls, mut valid_mixed, mut not_fault) = (0usize, 0usize, 0usize);
+    let mut checked = 0usize;
+    let start = Instant::now();
+    let mut next_stall = start + Duration::from_millis(200 + next() % 800);
+    while start.elapsed() < Duration::from_secs(60) {
+        let mixed = drain(&mut obs, &mut estimates).unwrap();
+        if Instant::now() >= next_stall {
+            let victim = if next() % 2 == 0 { &p1 } else { &p2 };
+            victim.signal(libc::SIGSTOP);
+            let stalled = Instant::now();
+            while stalled.elapsed() < Duration::from_millis(100) {
+                drain(&mut obs, &mut estimates);
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            victim.signal(libc::SIGCONT);
+            stalls += 1;
+            next_stall = Instant::now() + Duration::from_millis(200 + next() % 800);
+        }
+        // Once the drive went to Fault it must stay there while both publish.
+        if start.elapsed() > Duration::from_secs(2)
+            && obs
+                .last_status
+                .is_some_and(|s| s.drive_state() != DriveState::Fault)
+        {
+            not_fault += 1;
+        }
+        for e in &estimates[checked..] {
+            if e.sample_timestamp_ns >= mixed && e.is_valid() {
+                valid_mixed += 1;
+            }
+        }
+        checked = estimates.len();
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let mixed = drain(&mut obs, &mut estimates).unwrap();
+    let total = estimates
+        .iter()
+        .filter(|e| e.sample_timestamp_ns >= mixed)
+        .count();
+    let st = obs.last_status.expect("status");
+    println!(
+        "60 s, {stalls} stalls of 100 ms: {total} estimates of mixed data, {valid_mixed} VALID; \
+         status {:?}: {}",
+        st.drive_state(),
+        st.last_error()
+    );
+    assert!(stalls >= 30, "only {stalls} stalls");
+    assert!(total > 10_000, "{total} estimates while mixed");
+    assert_eq!(valid_mixed, 0, "VALID estimates from a mixed stream");
+    assert_eq!(st.drive_state(), DriveState::Fault);
+    assert_eq!(not_fault, 0, "left Fault while both producers ran");
+    p2.terminate(Duration::from_secs(10));
+    p1.terminate(Duration::from_secs(10));
+    daemon.terminate(Duration::from_secs(10));
+}
