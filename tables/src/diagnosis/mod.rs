@@ -351,7 +351,7 @@ fn held_out_sigmas(
                 }
             }
             let held_out_v = if n >= MIN_SIGMA_SEGMENTS {
-                (ss / n as f64).sqrt().abs()
+                (ss / n as f64).sqrt()
             } else {
                 f64::NAN
             };
