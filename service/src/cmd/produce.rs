@@ -17,9 +17,13 @@ use crate::transport::Transport;
 #[derive(Debug, clap::Args)]
 #[command(group(clap::ArgGroup::new("input").required(true).args(["scenario", "replay"])))]
 pub struct Args {
-    /// Drive id the samples carry.
+    /// Drive id the samples carry (the first one with `--drives`).
     #[arg(long, default_value_t = 0)]
     pub drive: u32,
+    /// Publish this many drives (ids `--drive` ..) from this one process, one sample per
+    /// drive per period, each drive on its own samples service (1 to 256).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=256))]
+    pub drives: u32,
     /// iceoryx2 namespace (must match the daemon's `namespace`).
     #[arg(long, default_value = DEFAULT_NAMESPACE)]
     pub namespace: String,
@@ -43,8 +47,15 @@ pub struct Args {
     /// When to notify `sample_events` (event-driven daemons wait for it): after every
     /// sample, `batch` (the same while the producer keeps up, once per 16 samples while it
     /// is more than 16 periods behind), or never (polling daemons).
+    /// `interval`: at most once per `--notify-interval-us`.
     #[arg(long, value_enum, default_value = "batch")]
     pub notify: NotifyMode,
+    /// With `--notify every`: notify once per this many samples (1 to 65536).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=65536))]
+    pub notify_every_samples: u32,
+    /// With `--notify interval`: at most one notification per this many µs (1 to 1e6).
+    #[arg(long, default_value_t = 1000.0, value_parser = interval_us)]
+    pub notify_interval_us: f64,
     /// Spin this long before each deadline instead of sleeping (lower jitter, more CPU;
     /// 0 to 1 000 000 µs).
     #[arg(long, default_value_t = 0.0, value_parser = spin_us)]
@@ -108,10 +119,13 @@ pub fn run(args: Args) -> Result<()> {
     rt_opts.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
     let opts = ProducerOptions {
         drive_id: args.drive,
+        drives: args.drives,
         namespace: args.namespace.clone(),
         pacing,
         duration_s: args.duration,
         notify: args.notify,
+        notify_every_samples: args.notify_every_samples,
+        notify_interval_ns: (args.notify_interval_us * 1e3) as u64,
         spin_ns: (args.spin_us * 1e3) as u64,
         max_catch_up_ns: (args.max_catch_up_ms * 1e6) as u64,
         kill_after_samples: args.kill_after_samples,
@@ -174,6 +188,10 @@ fn duration_s(text: &str) -> Result<f64, String> {
 
 fn speedup(text: &str) -> Result<f64, String> {
     ranged(text, 1e-3, 1e3, "(times the source's own pace)")
+}
+
+fn interval_us(text: &str) -> Result<f64, String> {
+    ranged(text, 1.0, 1e6, "µs")
 }
 
 fn spin_us(text: &str) -> Result<f64, String> {

@@ -37,6 +37,16 @@ pub enum WaitStrategy {
         /// How early to wake before the sample is due, microseconds.
         wake_ahead_us: f64,
     },
+    /// Wakes on a fixed timer (absolute deadlines every `period_us`, for example 1000
+    /// for 1 kHz), drains every sample waiting on every drive and publishes every
+    /// estimate; the producer notifies nothing (`--notify none`). One wake-up serves
+    /// all drives and all samples that arrived since the last one, so its cost is
+    /// shared by `drives × rate × period` samples: the strategy for many drives
+    /// (capacity). Estimates are up to one period older than with `event`.
+    Timer {
+        /// Timer period, microseconds (1000: 1 kHz).
+        period_us: f64,
+    },
 }
 
 /// `log_level`: an enumeration, so that a misspelt level is an error instead of a
@@ -240,6 +250,13 @@ impl Config {
                      wait.period_us ({period_us})"
                 ));
             }
+        }
+        if let WaitStrategy::Timer { period_us } = self.wait
+            && !(period_us.is_finite() && (1.0..=1_000_000.0).contains(&period_us))
+        {
+            return Err(format!(
+                "wait.period_us = {period_us}: must be between 1 and 1000000"
+            ));
         }
         self.rt.validate()?;
         if self.drives.is_empty() {
@@ -526,6 +543,17 @@ tables = "builtin"
         .unwrap_err()
         .to_string();
         assert!(e.contains("wait.wake_ahead_us"), "{e}");
+        let c = parse(&format!(
+            "wait = {{ strategy = \"timer\", period_us = 1000 }}\n{MINIMAL}"
+        ))
+        .unwrap();
+        assert_eq!(c.wait, WaitStrategy::Timer { period_us: 1000.0 });
+        let e = parse(&format!(
+            "wait = {{ strategy = \"timer\", period_us = 0 }}\n{MINIMAL}"
+        ))
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("wait.period_us"), "{e}");
         let e = parse(&format!("wait = {{ strategy = \"sleepy\" }}\n{MINIMAL}"))
             .unwrap_err()
             .to_string();

@@ -622,6 +622,9 @@ impl Daemon<'_> {
         let mut next_status = now_ns();
         let mut idle_backoff_ns = 0u64;
         let mut lateness = wait::WakeLateness::default();
+        // Timer strategy: the next tick, on absolute deadlines so that the rate does not
+        // drift with the work done per tick.
+        let mut next_tick = now_ns();
 
         let result = loop {
             if self.signals.stopping() {
@@ -724,6 +727,21 @@ impl Daemon<'_> {
                     }
                 }
                 WaitStrategy::Poll => std::hint::spin_loop(),
+                WaitStrategy::Timer { period_us } => {
+                    let period_ns = ((period_us * 1e3) as u64).max(1);
+                    let now = now_ns();
+                    // A wake-up for a status or staleness deadline is not a tick.
+                    if now >= next_tick {
+                        next_tick += period_ns;
+                    }
+                    if next_tick <= now {
+                        // Ticks lost to a stall are skipped, not run back to back: the
+                        // next tick drains everything that waited anyway.
+                        next_tick = now + period_ns;
+                    }
+                    planned_wake = next_tick.min(deadline);
+                    ipc::sleep_until_ns(planned_wake);
+                }
                 WaitStrategy::Adaptive {
                     period_us,
                     wake_ahead_us,

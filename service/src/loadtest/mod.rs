@@ -420,11 +420,7 @@ fn run_in(spec: &RunSpec, settings: &Settings, namespace: &str, dir: &Path) -> R
         s("--duration"),
         s(spec.duration_s),
         s("--notify"),
-        s(match notify.unwrap_or(NotifyMode::None) {
-            NotifyMode::Every => "every",
-            NotifyMode::Batch => "batch",
-            NotifyMode::None => "none",
-        }),
+        s(notify.unwrap_or(NotifyMode::None).name()),
         s("--wait-for-subscribers"),
         s(1),
         s("--wait-timeout"),

@@ -328,11 +328,7 @@ pub fn markdown(s: &Summary) -> String {
                 r.cpus[0],
                 r.cpus[1],
                 r.cpus[2],
-                r.producer_notify.map_or("none", |n| match n {
-                    NotifyMode::Every => "every",
-                    NotifyMode::Batch => "batch",
-                    NotifyMode::None => "none",
-                }),
+                r.producer_notify.map_or("none", NotifyMode::name),
                 r.load_before,
                 r.load_after,
                 verdict

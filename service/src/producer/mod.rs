@@ -32,7 +32,8 @@ pub use source::{SampleSource, SourceSample};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum NotifyMode {
-    /// After every sample.
+    /// After every sample, or with `notify_every_samples` k > 1 once per k samples (the
+    /// daemon then wakes once per k samples and drains them all).
     Every,
     /// After every sample while the producer keeps up; once per [`BATCH_NOTIFY_MAX`]
     /// samples while it is more than that many periods behind its schedule (the rate
@@ -41,8 +42,23 @@ pub enum NotifyMode {
     /// daemon per sample gives the lowest latency; far behind, a wake-up per sample costs
     /// more than the samples and the producer never catches up.
     Batch,
-    /// Never (the daemon polls; saves one system call per sample).
+    /// At most once per `notify_interval_ns` (the first sample after the interval has
+    /// passed notifies), so that the daemon's wake-ups follow a time budget instead of
+    /// the sample rate.
+    Interval,
+    /// Never (the daemon polls or runs on a timer; saves one system call per sample).
     None,
+}
+
+impl NotifyMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            NotifyMode::Every => "every",
+            NotifyMode::Batch => "batch",
+            NotifyMode::Interval => "interval",
+            NotifyMode::None => "none",
+        }
+    }
 }
 
 /// Backlog (periods behind schedule) from which a `batch` producer notifies once per this
@@ -73,12 +89,21 @@ impl Pacing {
 
 #[derive(Debug, Clone)]
 pub struct ProducerOptions {
+    /// The first drive; with `drives` > 1 the producer publishes drives `drive_id ..
+    /// drive_id + drives`.
     pub drive_id: u32,
+    /// How many drives this one process publishes, each on its own samples service with
+    /// its own publisher (one producer per drive still holds), all in the same period.
+    pub drives: u32,
     pub namespace: String,
     pub pacing: Pacing,
     /// Stop after this much publish time.
     pub duration_s: Option<f64>,
     pub notify: NotifyMode,
+    /// `Every`: notify once per this many samples (1: each).
+    pub notify_every_samples: u32,
+    /// `Interval`: at most one notification per this many ns.
+    pub notify_interval_ns: u64,
     pub spin_ns: u64,
     pub max_catch_up_ns: u64,
     /// Simulate a crash: SIGKILL itself right after publishing this many samples.
@@ -95,7 +120,12 @@ pub struct ProducerOptions {
 #[serde(default)]
 pub struct ProducerSummary {
     pub drive_id: u32,
+    /// Drives published (`drive_id ..`); 0 in summaries of older builds means 1.
+    pub drives: u32,
+    /// Samples published per drive (every drive gets one per period).
     pub samples: u64,
+    /// Notifications sent, all drives together.
+    pub notifications: u64,
     pub missed_deadlines: u64,
     pub max_late_us: f64,
     pub mean_late_us: f64,
@@ -143,14 +173,11 @@ enum Sent {
 }
 
 impl Sink {
-    fn open(
-        opts: &ProducerOptions,
-        names: &ServiceNames,
-        stopped: &dyn Fn() -> bool,
-    ) -> Result<Self> {
+    fn open(opts: &ProducerOptions, drive_id: u32, stopped: &dyn Fn() -> bool) -> Result<Self> {
+        let names = &ServiceNames::new(&opts.namespace, drive_id);
         match opts.transport {
             Transport::Iceoryx2 => {
-                let node = ipc::create_node(&format!("pmtemp-produce-{}", opts.drive_id))?;
+                let node = ipc::create_node(&format!("pmtemp-produce-{drive_id}"))?;
                 let samples = ipc::sample_service(&node, &names.samples)?;
                 let events = ipc::event_service(&node, &names.sample_events)?;
                 let max_publishers = samples.static_config().max_publishers();
@@ -166,12 +193,14 @@ impl Sink {
                 }
                 let publisher = ipc::sample_publisher(&samples).with_context(|| {
                     format!(
-                        "drive {} (namespace `{}`): cannot publish samples",
-                        opts.drive_id, opts.namespace
+                        "drive {drive_id} (namespace `{}`): cannot publish samples",
+                        opts.namespace
                     )
                 })?;
                 let notifier = match opts.notify {
-                    NotifyMode::Every | NotifyMode::Batch => Some(ipc::notifier(&events)?),
+                    NotifyMode::Every | NotifyMode::Batch | NotifyMode::Interval => {
+                        Some(ipc::notifier(&events)?)
+                    }
                     NotifyMode::None => None,
                 };
                 let sink = Iceoryx2Sink {
@@ -206,7 +235,7 @@ impl Sink {
             }
             Transport::Uds => {
                 // The daemon binds the socket; there is nobody to send to before it does.
-                let name = uds::socket_name(&opts.namespace, opts.drive_id, uds::Stream::Samples);
+                let name = uds::socket_name(&opts.namespace, drive_id, uds::Stream::Samples);
                 tracing::info!("connecting to the daemon's socket @{name}");
                 let mut peer = None;
                 let mut last_error = None;
@@ -239,9 +268,11 @@ impl Sink {
     fn notify(&self, summary: &mut ProducerSummary) {
         if let Sink::Iceoryx2(s) = self
             && let Some(n) = &s.notifier
-            && n.notify().is_err()
         {
-            summary.notify_errors += 1;
+            summary.notifications += 1;
+            if n.notify().is_err() {
+                summary.notify_errors += 1;
+            }
         }
     }
 
@@ -288,27 +319,60 @@ fn wait_until(
     }
 }
 
+/// One drive's sink and its notification bookkeeping.
+struct DriveOut {
+    drive_id: u32,
+    sink: Sink,
+    /// Samples published since the last notification.
+    unnotified: u32,
+    last_notify_ns: u64,
+}
+
+impl DriveOut {
+    fn notify(&mut self, summary: &mut ProducerSummary, now: u64) {
+        self.sink.notify(summary);
+        self.unnotified = 0;
+        self.last_notify_ns = now;
+    }
+}
+
 /// Runs the publish loop until the source ends, the duration passes or `stop` is set.
+///
+/// Several drives (`opts.drives`) are published by one loop: each period, one sample per
+/// drive, all computed from the same source sample (only `drive_id`, `sequence` and the
+/// time stamp differ). That is how drives reach a cabinet PC (one fieldbus master
+/// receiving every drive's frame per cycle), and it costs one wake-up per period for all
+/// drives instead of one per drive; the estimator's cost does not depend on the values.
 pub fn run(
     source: &mut dyn SampleSource,
     opts: &ProducerOptions,
     stop: &AtomicBool,
 ) -> Result<ProducerSummary> {
-    let names = ServiceNames::new(&opts.namespace, opts.drive_id);
     let stopped = || stop.load(Ordering::Relaxed);
-    let mut sink = match Sink::open(opts, &names, &stopped) {
-        Ok(sink) => sink,
-        // SIGTERM while waiting for the daemon is a requested end, not a failure.
-        Err(_) if stopped() => {
-            return Ok(ProducerSummary {
-                drive_id: opts.drive_id,
-                rate_hz: 1e9 / opts.pacing.period_ns().max(1) as f64,
-                end: "signal".into(),
-                ..Default::default()
-            });
+    let drives = opts.drives.max(1);
+    let mut outs: Vec<DriveOut> = Vec::with_capacity(drives as usize);
+    for k in 0..drives {
+        let drive_id = opts.drive_id + k;
+        match Sink::open(opts, drive_id, &stopped) {
+            Ok(sink) => outs.push(DriveOut {
+                drive_id,
+                sink,
+                unnotified: 0,
+                last_notify_ns: 0,
+            }),
+            // SIGTERM while waiting for the daemon is a requested end, not a failure.
+            Err(_) if stopped() => {
+                return Ok(ProducerSummary {
+                    drive_id: opts.drive_id,
+                    drives,
+                    rate_hz: 1e9 / opts.pacing.period_ns().max(1) as f64,
+                    end: "signal".into(),
+                    ..Default::default()
+                });
+            }
+            Err(e) => return Err(e),
         }
-        Err(e) => return Err(e),
-    };
+    }
 
     ipc::minimise_timer_slack();
     let period_ns = opts.pacing.period_ns().max(1);
@@ -324,13 +388,14 @@ pub fn run(
     let duration_ns = opts.duration_s.map(|d| (d * 1e9) as u64);
     let mut summary = ProducerSummary {
         drive_id: opts.drive_id,
+        drives,
         rate_hz: 1e9 / period_ns as f64,
         end: "source_exhausted".into(),
         ..Default::default()
     };
     let mut first_t_s = None;
     let mut sequence: u64 = 0;
-    let mut unnotified: u32 = 0;
+    let every_k = opts.notify_every_samples.max(1);
     let started = now_ns();
 
     loop {
@@ -352,56 +417,80 @@ pub fn run(
             summary.end = "duration".into();
             break;
         }
-        if unnotified > 0 && (unnotified >= BATCH_NOTIFY_MAX || !pacer.is_due(offset_ns)) {
-            sink.notify(&mut summary);
-            unnotified = 0;
+        // `batch`: samples still unnotified when the producer is about to sleep are
+        // notified now, so that none waits a period for the next sample's notification.
+        // (`every` with k > 1 and `interval` deliberately let them wait: that is the
+        // batching they ask for.)
+        if opts.notify == NotifyMode::Batch {
+            let will_wait = !pacer.is_due(offset_ns);
+            for out in &mut outs {
+                if out.unnotified > 0 && (out.unnotified >= BATCH_NOTIFY_MAX || will_wait) {
+                    out.notify(&mut summary, now_ns());
+                }
+            }
         }
         pacer.wait(offset_ns, &stopped);
         if stopped() {
             summary.end = "signal".into();
             break;
         }
-        let sample = InverterSample {
-            drive_id: opts.drive_id,
-            sequence,
-            timestamp_ns: now_ns(),
-            ..next.sample
-        };
-        match sink.send(sample) {
-            Ok(sent) => {
-                match opts.notify {
-                    NotifyMode::Every => sink.notify(&mut summary),
-                    NotifyMode::Batch => {
-                        unnotified += 1;
-                        // With a fixed rate the backlog is known now; a replay paced by
-                        // its own time stamps is notified per sample.
-                        let backlog = match opts.pacing {
-                            Pacing::FixedRate { .. } => {
-                                pacer.deadlines_passed((sequence + 1).saturating_mul(period_ns))
-                            }
-                            Pacing::SourceTime { .. } => 0,
-                        };
-                        if unnotified >= BATCH_NOTIFY_MAX || backlog <= u64::from(BATCH_NOTIFY_MAX)
-                        {
-                            sink.notify(&mut summary);
-                            unnotified = 0;
+        let mut published_any = false;
+        for out in &mut outs {
+            let sample = InverterSample {
+                drive_id: out.drive_id,
+                sequence,
+                timestamp_ns: now_ns(),
+                ..next.sample
+            };
+            match out.sink.send(sample) {
+                Ok(sent) => {
+                    published_any = true;
+                    out.unnotified += 1;
+                    let now = now_ns();
+                    let notify_now = match opts.notify {
+                        NotifyMode::Every => out.unnotified >= every_k,
+                        NotifyMode::Batch => {
+                            // With a fixed rate the backlog is known now; a replay paced
+                            // by its own time stamps is notified per sample.
+                            let backlog = match opts.pacing {
+                                Pacing::FixedRate { .. } => {
+                                    pacer.deadlines_passed((sequence + 1).saturating_mul(period_ns))
+                                }
+                                Pacing::SourceTime { .. } => 0,
+                            };
+                            out.unnotified >= BATCH_NOTIFY_MAX
+                                || backlog <= u64::from(BATCH_NOTIFY_MAX)
                         }
+                        NotifyMode::Interval => {
+                            now.saturating_sub(out.last_notify_ns) >= opts.notify_interval_ns
+                        }
+                        NotifyMode::None => {
+                            out.unnotified = 0;
+                            false
+                        }
+                    };
+                    if notify_now {
+                        out.notify(&mut summary, now);
                     }
-                    NotifyMode::None => {}
+                    if let Sent::Dropped = sent {
+                        summary.dropped += 1;
+                    }
                 }
-                if let Sent::Dropped = sent {
-                    summary.dropped += 1;
+                Err(e) => {
+                    summary.send_errors += 1;
+                    if summary.send_errors == 1 {
+                        tracing::error!(
+                            "drive {}: cannot publish sample {sequence}: {e:#}",
+                            out.drive_id
+                        );
+                    }
                 }
-                summary.samples += 1;
-                summary.last_sequence = Some(sequence);
-                sequence += 1;
             }
-            Err(e) => {
-                summary.send_errors += 1;
-                if summary.send_errors == 1 {
-                    tracing::error!("cannot publish sample {sequence}: {e:#}");
-                }
-            }
+        }
+        if published_any {
+            summary.samples += 1;
+            summary.last_sequence = Some(sequence);
+            sequence += 1;
         }
         if opts.kill_after_samples == Some(summary.samples) {
             tracing::warn!(
@@ -416,8 +505,10 @@ pub fn run(
         }
     }
 
-    if unnotified > 0 {
-        sink.notify(&mut summary);
+    for out in &mut outs {
+        if out.unnotified > 0 && opts.notify != NotifyMode::None {
+            out.notify(&mut summary, now_ns());
+        }
     }
     let stats = pacer.stats();
     summary.missed_deadlines = stats.missed;
@@ -430,7 +521,7 @@ pub fn run(
     summary.resyncs = stats.resyncs;
     summary.skipped_periods = stats.skipped_periods;
     summary.elapsed_s = (now_ns() - started) as f64 / 1e9;
-    drop(sink);
+    drop(outs);
     Ok(summary)
 }
 
