@@ -57,6 +57,8 @@ pub enum SubscriberChoice {
 pub enum Role {
     Orchestrator,
     Subscriber,
+    /// The multi-drive protection subscriber (`--drives`).
+    CabinetSubscriber,
 }
 
 #[derive(Debug, clap::Args)]
@@ -127,6 +129,37 @@ pub struct Args {
     /// Exit with status 2 if any run lost a sample.
     #[arg(long)]
     pub require_zero_loss: bool,
+    /// Several drives at `--rate` each: one producer process publishing them all, one
+    /// daemon serving them all, one 1 kHz protection subscriber reading every drive; one
+    /// run per `--strategy` and transport.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=256))]
+    pub drives: Option<u32>,
+    /// Find the largest drive count of `--capacity-drives` that holds zero loss and an
+    /// estimate age p99 ≤ 1 ms at the subscriber for `--duration`, per strategy and
+    /// transport.
+    #[arg(long)]
+    pub capacity: bool,
+    /// Drive counts a capacity search tries, ascending (it stops at the first that fails).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "1,2,4,8,12,16,24,32,48,64"
+    )]
+    pub capacity_drives: Vec<u32>,
+    /// Multi-drive wake-up strategies (`--drives`, `--capacity`); default all four.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub strategy: Vec<lt::cabinet::Strategy>,
+    /// `every-k`: the producer notifies once per this many samples per drive.
+    #[arg(long, default_value_t = 16)]
+    pub batch_samples: u32,
+    /// `interval`: the producer notifies at most once per this many µs per drive.
+    #[arg(long, default_value_t = 500.0)]
+    pub batch_interval_us: f64,
+    /// `timer`: the daemon's timer period, µs. 500 by default: with a 1 kHz protection
+    /// task reading at an arbitrary phase, timer period + task period must stay within
+    /// the 1 ms age budget at p99.
+    #[arg(long, default_value_t = 500.0)]
+    pub timer_us: f64,
     /// Internal: this process is a run's subscriber.
     #[arg(long, value_enum, default_value = "orchestrator", hide = true)]
     pub role: Role,
@@ -143,11 +176,15 @@ pub fn run(args: Args) -> Result<()> {
     crate::ipc::init_iceoryx2_logging();
     match args.role {
         Role::Subscriber => run_subscriber(&args),
+        Role::CabinetSubscriber => run_cabinet_subscriber(&args),
+        Role::Orchestrator if args.drives.is_some() || args.capacity => {
+            super::loadtest_cabinet::orchestrate(&args)
+        }
         Role::Orchestrator => orchestrate(&args),
     }
 }
 
-fn cpus(args: &Args) -> Result<Option<[usize; 3]>> {
+pub(super) fn cpus(args: &Args) -> Result<Option<[usize; 3]>> {
     match args.cpus.as_slice() {
         [] => Ok(None),
         &[p, d, s] => Ok(Some([p, d, s])),
@@ -203,7 +240,43 @@ fn run_subscriber(args: &Args) -> Result<()> {
     Ok(())
 }
 
-fn positive(v: f64, what: &str) -> Result<f64> {
+fn run_cabinet_subscriber(args: &Args) -> Result<()> {
+    let transport = match args.transport {
+        TransportChoice::Iceoryx2 => Transport::Iceoryx2,
+        TransportChoice::Uds => Transport::Uds,
+        TransportChoice::Both => bail!("--role cabinet-subscriber needs one --transport"),
+    };
+    let rt = RtOptions {
+        sched_fifo_priority: args.rt_priority,
+        cpu_affinity: cpus(args)?.map(|c| vec![c[2]]),
+        lock_memory: args.rt_priority.is_some(),
+    };
+    rt.validate().map_err(anyhow::Error::msg)?;
+    let opts = lt::cabinet::CabinetSubscriberOptions {
+        namespace: args
+            .namespace
+            .clone()
+            .context("--role cabinet-subscriber needs --namespace")?,
+        drives: args.drives.unwrap_or(1),
+        transport,
+        period_ns: (positive(args.cyclic_period_us, "--cyclic-period-us")? * 1e3) as u64,
+        out: args
+            .out
+            .clone()
+            .context("--role cabinet-subscriber needs --out")?,
+        rt,
+        connect_timeout_s: 30.0,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("cannot install the SIGINT/SIGTERM handler")?;
+    }
+    lt::cabinet::run_subscriber(&opts, &stop)?;
+    Ok(())
+}
+
+pub(super) fn positive(v: f64, what: &str) -> Result<f64> {
     if v.is_finite() && v > 0.0 {
         Ok(v)
     } else {

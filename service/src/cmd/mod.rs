@@ -8,6 +8,7 @@ pub mod demo;
 pub mod diagnose;
 pub mod estimate;
 pub mod loadtest;
+pub mod loadtest_cabinet;
 pub mod produce;
 pub mod serve;
 pub mod simulate;

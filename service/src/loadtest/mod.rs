@@ -22,6 +22,8 @@
 //!
 //! The orchestrator itself sleeps while a run is in progress.
 
+pub mod cabinet;
+pub mod cabinet_report;
 pub mod floor;
 pub mod procs;
 pub mod report;

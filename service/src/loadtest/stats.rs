@@ -33,6 +33,12 @@ impl Latency {
         self.hist.saturating_record(ns.max(1));
     }
 
+    /// Adds every value of `other` (histograms of several drives into one).
+    pub fn add(&mut self, other: &Latency) {
+        // Same bounds and precision on both sides, so adding cannot fail.
+        let _ = self.hist.add(&other.hist);
+    }
+
     pub fn count(&self) -> u64 {
         self.hist.len()
     }

@@ -106,15 +106,15 @@ pub struct SubscriberReport {
 
 /// Histograms and sequence bookkeeping.
 #[derive(Default)]
-struct Recorder {
-    to_estimate: Latency,
-    to_subscriber: Latency,
-    age: Latency,
-    report: SubscriberReport,
+pub(super) struct Recorder {
+    pub(super) to_estimate: Latency,
+    pub(super) to_subscriber: Latency,
+    pub(super) age: Latency,
+    pub(super) report: SubscriberReport,
     last_estimate_sequence: Option<u64>,
     newest: Option<TemperatureEstimate>,
     /// Cyclic ticks (time, age) not yet confirmed by a later sample.
-    pending_ages: std::collections::VecDeque<(u64, u64)>,
+    pub(super) pending_ages: std::collections::VecDeque<(u64, u64)>,
 }
 
 /// Unconfirmed ticks kept; a stream silent for longer than this many ticks (10 s at
@@ -122,7 +122,7 @@ struct Recorder {
 const MAX_PENDING_AGES: usize = 10_000;
 
 impl Recorder {
-    fn on_estimate(&mut self, e: &TemperatureEstimate, rx_ns: u64, delivery: bool) {
+    pub(super) fn on_estimate(&mut self, e: &TemperatureEstimate, rx_ns: u64, delivery: bool) {
         let r = &mut self.report;
         if let Some(last) = self.last_estimate_sequence
             && e.sequence > last + 1
@@ -163,7 +163,7 @@ impl Recorder {
 
     /// Cyclic tick at `now_ns`: the age of the newest estimate, recorded once a later
     /// sample confirms the stream was running.
-    fn on_tick(&mut self, now_ns: u64) {
+    pub(super) fn on_tick(&mut self, now_ns: u64) {
         if let Some(e) = self.newest {
             if self.pending_ages.len() == MAX_PENDING_AGES {
                 self.pending_ages.pop_front();
@@ -176,14 +176,14 @@ impl Recorder {
 }
 
 /// The daemon's status, read at most every 10 ms.
-struct StatusWatch {
-    subscriber: ipc::StatusSubscriber,
-    next_check_ns: u64,
-    last: Option<DriveStatus>,
+pub(super) struct StatusWatch {
+    pub(super) subscriber: ipc::StatusSubscriber,
+    pub(super) next_check_ns: u64,
+    pub(super) last: Option<DriveStatus>,
 }
 
 impl StatusWatch {
-    fn poll(&mut self, now: u64) {
+    pub(super) fn poll(&mut self, now: u64) {
         if now >= self.next_check_ns {
             while let Ok(Some(s)) = self.subscriber.receive() {
                 self.last = Some(*s.payload());
