@@ -47,6 +47,14 @@ use crate::transport::{Transport, uds};
 /// Estimate age p99 at the protection subscriber a capacity run must hold, µs.
 pub const AGE_P99_LIMIT_US: f64 = 1000.0;
 
+/// SCHED_FIFO priorities above `--rt-priority` (the producer gets +1). The daemon is
+/// above the protection task here, unlike the single-drive runs (where each stage
+/// preempts the one feeding it): the task reads on its own clock, and when its tick and
+/// the daemon's wake-up fall together, the daemon must publish first, or the task reads
+/// estimates one daemon period older than they need be.
+const DAEMON_PRIORITY_OFFSET: u8 = 3;
+const SUBSCRIBER_PRIORITY_OFFSET: u8 = 2;
+
 /// How the daemon is woken (see the module table).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -221,7 +229,7 @@ fn config_toml(
     if let Some(prio) = settings.rt_priority {
         rt.push_str(&format!(
             "sched_fifo_priority = {}\nlock_memory = true\n",
-            prio + 2
+            prio + DAEMON_PRIORITY_OFFSET
         ));
     }
     rt.push_str(&format!("cpu_affinity = [{cpu}]\n"));
@@ -355,7 +363,7 @@ fn cabinet_in(
         format!("{},{},{}", cpus[0], cpus[1], cpus[2]),
     ];
     if let Some(p) = settings.rt_priority {
-        sub_args.extend([s("--rt-priority"), s(p + 3)]);
+        sub_args.extend([s("--rt-priority"), s(p + SUBSCRIBER_PRIORITY_OFFSET)]);
     }
     let mut sub = Kid::spawn("subscriber", exe, &sub_args, dir)?;
     let ready_by = Instant::now() + Duration::from_secs(30);
@@ -689,6 +697,28 @@ pub fn run_subscriber(
         rt::apply(&opts.rt);
     }
     ipc::minimise_timer_slack();
+    // READY only once the daemon publishes the status of every drive: it does so from
+    // its serving loop, after locking its memory (hundreds of MB of shared memory with
+    // many drives). A producer started earlier is held up by that at SCHED_FIFO on
+    // the shared CPU (measured: a 326 ms stall at 16 drives), which is a start-up
+    // artefact, not the pipeline.
+    let until = now_ns() + (opts.connect_timeout_s * 1e9) as u64;
+    while statuses.iter().any(|st| st.last.is_none()) {
+        for st in statuses.iter_mut() {
+            st.next_check_ns = 0;
+            st.poll(now_ns());
+        }
+        if now_ns() > until || stop.load(Ordering::Relaxed) {
+            bail!(
+                "the daemon published no status for some drives within {} s",
+                opts.connect_timeout_s
+            );
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    for st in statuses.iter_mut() {
+        st.last = None;
+    }
     println!("READY");
     use std::io::Write as _;
     std::io::stdout().flush().ok();
@@ -796,7 +826,7 @@ mod tests {
             let c = crate::daemon::config::Config::from_toml_str(&text, Path::new("x.toml"))
                 .unwrap_or_else(|e| panic!("{text}\n{e}"));
             assert_eq!(c.drives.len(), 5);
-            assert_eq!(c.rt.sched_fifo_priority, Some(42));
+            assert_eq!(c.rt.sched_fifo_priority, Some(43));
             let timer = matches!(c.wait, crate::daemon::config::WaitStrategy::Timer { .. });
             assert_eq!(timer, strategy == Strategy::Timer);
         }

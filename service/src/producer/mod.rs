@@ -154,7 +154,9 @@ struct Iceoryx2Sink {
         InverterSample,
         (),
     >,
-    _node: iceoryx2::node::Node<ipc::Svc>,
+    /// Shared by every drive this process publishes: one node per process keeps
+    /// iceoryx2's node list short (the daemon looks each new publisher's node up in it).
+    _node: std::rc::Rc<iceoryx2::node::Node<ipc::Svc>>,
 }
 
 /// Where the samples go.
@@ -173,11 +175,25 @@ enum Sent {
 }
 
 impl Sink {
-    fn open(opts: &ProducerOptions, drive_id: u32, stopped: &dyn Fn() -> bool) -> Result<Self> {
+    fn open(
+        opts: &ProducerOptions,
+        drive_id: u32,
+        node: &mut Option<std::rc::Rc<iceoryx2::node::Node<ipc::Svc>>>,
+        stopped: &dyn Fn() -> bool,
+    ) -> Result<Self> {
         let names = &ServiceNames::new(&opts.namespace, drive_id);
         match opts.transport {
             Transport::Iceoryx2 => {
-                let node = ipc::create_node(&format!("pmtemp-produce-{drive_id}"))?;
+                let node = match node {
+                    Some(n) => std::rc::Rc::clone(n),
+                    None => {
+                        let n = std::rc::Rc::new(ipc::create_node(&format!(
+                            "pmtemp-produce-{drive_id}"
+                        ))?);
+                        *node = Some(std::rc::Rc::clone(&n));
+                        n
+                    }
+                };
                 let samples = ipc::sample_service(&node, &names.samples)?;
                 let events = ipc::event_service(&node, &names.sample_events)?;
                 let max_publishers = samples.static_config().max_publishers();
@@ -351,9 +367,10 @@ pub fn run(
     let stopped = || stop.load(Ordering::Relaxed);
     let drives = opts.drives.max(1);
     let mut outs: Vec<DriveOut> = Vec::with_capacity(drives as usize);
+    let mut node = None;
     for k in 0..drives {
         let drive_id = opts.drive_id + k;
-        match Sink::open(opts, drive_id, &stopped) {
+        match Sink::open(opts, drive_id, &mut node, &stopped) {
             Ok(sink) => outs.push(DriveOut {
                 drive_id,
                 sink,
