@@ -47,13 +47,26 @@ use crate::transport::{Transport, uds};
 /// Estimate age p99 at the protection subscriber a capacity run must hold, µs.
 pub const AGE_P99_LIMIT_US: f64 = 1000.0;
 
-/// SCHED_FIFO priorities above `--rt-priority` (the producer gets +1). The daemon is
-/// above the protection task here, unlike the single-drive runs (where each stage
-/// preempts the one feeding it): the task reads on its own clock, and when its tick and
-/// the daemon's wake-up fall together, the daemon must publish first, or the task reads
-/// estimates one daemon period older than they need be.
-const DAEMON_PRIORITY_OFFSET: u8 = 3;
-const SUBSCRIBER_PRIORITY_OFFSET: u8 = 2;
+/// SCHED_FIFO priorities of producer, daemon and protection task above
+/// `--rt-priority`, per strategy. Unlike the single-drive runs (each stage preempts the
+/// one feeding it), with many drives:
+///
+/// - a notified daemon goes *below* the producer: above it, the daemon preempts the
+///   producer at the first drive's notification, drains that one drive and sleeps, and
+///   is woken again by the next drive's, N wake-ups per period instead of one; measured
+///   with `interval` at 16 drives, the producer starved until the run was given up, and
+///   12 drives cost 21 µs of daemon CPU per sample. Below it, the daemon runs once the
+///   producer has published the period's samples of every drive and sleeps, and drains
+///   them all in one pass.
+/// - a timer daemon goes *above* the protection task: the task reads on its own clock,
+///   and when its tick and the daemon's fall together the daemon must publish first, or
+///   the task reads estimates one timer period older than they need be.
+pub fn priorities(strategy: Strategy) -> [u8; 3] {
+    match strategy {
+        Strategy::Timer => [1, 3, 2],
+        Strategy::Event | Strategy::EveryK | Strategy::Interval => [2, 1, 3],
+    }
+}
 
 /// How the daemon is woken (see the module table).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
@@ -229,7 +242,7 @@ fn config_toml(
     if let Some(prio) = settings.rt_priority {
         rt.push_str(&format!(
             "sched_fifo_priority = {}\nlock_memory = true\n",
-            prio + DAEMON_PRIORITY_OFFSET
+            prio + priorities(spec.strategy)[1]
         ));
     }
     rt.push_str(&format!("cpu_affinity = [{cpu}]\n"));
@@ -363,7 +376,7 @@ fn cabinet_in(
         format!("{},{},{}", cpus[0], cpus[1], cpus[2]),
     ];
     if let Some(p) = settings.rt_priority {
-        sub_args.extend([s("--rt-priority"), s(p + SUBSCRIBER_PRIORITY_OFFSET)]);
+        sub_args.extend([s("--rt-priority"), s(p + priorities(spec.strategy)[2])]);
     }
     let mut sub = Kid::spawn("subscriber", exe, &sub_args, dir)?;
     let ready_by = Instant::now() + Duration::from_secs(30);
@@ -410,7 +423,11 @@ fn cabinet_in(
         prod_args.extend([s("--spin-us"), s(spin)]);
     }
     if let Some(p) = settings.rt_priority {
-        prod_args.extend([s("--rt-priority"), s(p + 1), s("--lock-memory")]);
+        prod_args.extend([
+            s("--rt-priority"),
+            s(p + priorities(spec.strategy)[0]),
+            s("--lock-memory"),
+        ]);
     }
     let daemon_cpu0 = daemon.cpu_seconds().unwrap_or(0.0);
     let sub_cpu0 = sub.cpu_seconds().unwrap_or(0.0);
@@ -826,7 +843,7 @@ mod tests {
             let c = crate::daemon::config::Config::from_toml_str(&text, Path::new("x.toml"))
                 .unwrap_or_else(|e| panic!("{text}\n{e}"));
             assert_eq!(c.drives.len(), 5);
-            assert_eq!(c.rt.sched_fifo_priority, Some(43));
+            assert_eq!(c.rt.sched_fifo_priority, Some(40 + priorities(strategy)[1]));
             let timer = matches!(c.wait, crate::daemon::config::WaitStrategy::Timer { .. });
             assert_eq!(timer, strategy == Strategy::Timer);
         }
