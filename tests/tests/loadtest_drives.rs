@@ -110,8 +110,8 @@ fn several_drives_every_strategy_on_both_transports_lose_nothing() {
         "uds event 3 drives",
         "iceoryx2 every-16 3 drives",
         "iceoryx2 interval-500us 3 drives",
-        "iceoryx2 timer-500us 3 drives",
-        "uds timer-500us 3 drives",
+        "iceoryx2 timer-250us 3 drives",
+        "uds timer-250us 3 drives",
     ] {
         assert!(labels.contains(&l), "{l} missing from {labels:?}");
     }
@@ -133,7 +133,7 @@ fn several_drives_every_strategy_on_both_transports_lose_nothing() {
     }
     let report = dir.path().join("drives");
     let md = std::fs::read_to_string(report.join("cabinet.md")).unwrap();
-    assert!(md.contains("| iceoryx2 timer-500us 3 drives |"), "{md}");
+    assert!(md.contains("| iceoryx2 timer-250us 3 drives |"), "{md}");
     let svg = std::fs::read_to_string(report.join("cabinet.svg")).unwrap();
     assert!(svg.contains("<svg"));
 }

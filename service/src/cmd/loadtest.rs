@@ -155,10 +155,11 @@ pub struct Args {
     /// `interval`: the producer notifies at most once per this many µs per drive.
     #[arg(long, default_value_t = 500.0)]
     pub batch_interval_us: f64,
-    /// `timer`: the daemon's timer period, µs. 500 by default: with a 1 kHz protection
-    /// task reading at an arbitrary phase, timer period + task period must stay within
-    /// the 1 ms age budget at p99.
-    #[arg(long, default_value_t = 500.0)]
+    /// `timer`: the daemon's timer period, µs. 250 by default: the age a 1 kHz
+    /// protection task sees is up to one timer period plus the drain of every drive plus
+    /// its own phase; measured at 16 drives for 60 s, 250 µs held the 1 ms p99 (878 µs)
+    /// and 500 µs did not (1133 µs), docs/loadtest/RESULTS.md.
+    #[arg(long, default_value_t = 250.0)]
     pub timer_us: f64,
     /// Internal: this process is a run's subscriber.
     #[arg(long, value_enum, default_value = "orchestrator", hide = true)]

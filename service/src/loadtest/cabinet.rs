@@ -48,23 +48,25 @@ use crate::transport::{Transport, uds};
 pub const AGE_P99_LIMIT_US: f64 = 1000.0;
 
 /// SCHED_FIFO priorities of producer, daemon and protection task above
-/// `--rt-priority`, per strategy. Unlike the single-drive runs (each stage preempts the
-/// one feeding it), with many drives:
+/// `--rt-priority`, per strategy (all measured, docs/loadtest/RESULTS.md):
 ///
-/// - a notified daemon goes *below* the producer: above it, the daemon preempts the
-///   producer at the first drive's notification, drains that one drive and sleeps, and
-///   is woken again by the next drive's, N wake-ups per period instead of one; measured
-///   with `interval` at 16 drives, the producer starved until the run was given up, and
-///   12 drives cost 21 µs of daemon CPU per sample. Below it, the daemon runs once the
-///   producer has published the period's samples of every drive and sleeps, and drains
-///   them all in one pass.
-/// - a timer daemon goes *above* the protection task: the task reads on its own clock,
-///   and when its tick and the daemon's fall together the daemon must publish first, or
-///   the task reads estimates one timer period older than they need be.
+/// - `event`: the daemon above the producer, as in the single-drive runs. Below it, the
+///   daemon waits out every catch-up burst of the producer after a stall (up to the
+///   20 ms catch-up limit): at 12 drives the age p99 rose from 0.6 ms to 37 ms.
+/// - `every-k`, `interval`: the daemon *below* the producer. Above it, the daemon
+///   preempts the producer at the first drive's notification, drains one drive and
+///   sleeps, and is woken again by the next drive's: N wake-ups per notification
+///   period instead of one (with `interval` at 16 drives the producer starved until the
+///   run was given up; at 12 drives the daemon spent 21 µs of CPU per sample). Below
+///   it, the daemon runs once the producer has published every drive's samples and
+///   drains them in one pass: the same capacity at 40-60 % of the daemon CPU.
+/// - `timer`: the daemon above the protection task, which reads on its own clock: when
+///   its tick and the daemon's fall together, the daemon must publish first, or the
+///   task reads estimates one timer period older than they need be.
 pub fn priorities(strategy: Strategy) -> [u8; 3] {
     match strategy {
-        Strategy::Timer => [1, 3, 2],
-        Strategy::Event | Strategy::EveryK | Strategy::Interval => [2, 1, 3],
+        Strategy::Event | Strategy::Timer => [1, 3, 2],
+        Strategy::EveryK | Strategy::Interval => [2, 1, 3],
     }
 }
 
