@@ -128,7 +128,8 @@ pub fn markdown(s: &CabinetSummary) -> String {
     if let Some(f) = &s.floor {
         let _ = writeln!(
             m,
-            "Machine floor before the runs: frozen {} % of the time (per CPU); a reference \
+            "Machine floor before the runs: CPU time taken away from a spinning probe thread \
+             (by the hypervisor, the kernel or other processes) {} % (per CPU); a reference \
              sleeper misses {:.1} % of its deadlines, {:.1} µs CPU per wake-up.\n",
             f.cpus
                 .iter()
