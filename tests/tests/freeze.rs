@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 use faults_support::{serial, serve, steady_scenario, write_daemon_config};
 use pmtemp_client::{Client, ClientConfig, Reading};
 use pmtemp_service::ipc;
+use pmtemp_shared::TemperatureEstimate;
 use pmtemp_tests::{Observer, Proc, producer_args, unique_namespace};
 
 const MAX_AGE: Duration = Duration::from_millis(50);
@@ -23,11 +24,22 @@ struct Polled {
     too_old: usize,
     oldest: Duration,
     /// Readings of a VALID estimate published more than 2 `MAX_AGE` after its sample.
-    backlog: usize,
+    backlog_read: usize,
+    /// Such estimates among everything published (seen by `observer`, which keeps
+    /// every estimate, where the client keeps only the newest).
+    backlog_published: usize,
 }
 
-fn poll(client: &mut Client, span: Duration) -> Polled {
-    let (mut fresh, mut too_old, mut oldest, mut backlog) = (0, 0, Duration::ZERO, 0);
+fn is_backlog(e: &TemperatureEstimate) -> bool {
+    e.is_valid()
+        && e.publish_timestamp_ns.saturating_sub(e.sample_timestamp_ns)
+            > 2 * MAX_AGE.as_nanos() as u64
+}
+
+fn poll(client: &mut Client, observer: &Observer, span: Duration) -> Polled {
+    let (mut fresh, mut too_old, mut oldest, mut backlog_read) = (0, 0, Duration::ZERO, 0);
+    let mut published = Vec::new();
+    let mut backlog_published = 0;
     let end = Instant::now() + span;
     while Instant::now() < end {
         let reading = client.latest();
@@ -36,13 +48,12 @@ fn poll(client: &mut Client, span: Duration) -> Polled {
         // should not have called fresh (or one that aged while we looked, which a
         // microsecond poll loop cannot explain by hundreds of milliseconds).
         let now_ns = ipc::now_ns();
-        if let Some(e) = reading.estimate()
-            && e.is_valid()
-            && e.publish_timestamp_ns.saturating_sub(e.sample_timestamp_ns)
-                > 2 * MAX_AGE.as_nanos() as u64
-        {
-            backlog += 1;
+        if reading.estimate().is_some_and(is_backlog) {
+            backlog_read += 1;
         }
+        observer.drain_estimates(&mut published);
+        backlog_published += published.iter().filter(|e| is_backlog(e)).count();
+        published.clear();
         if let Reading::Fresh(e) = reading {
             fresh += 1;
             let age = Duration::from_nanos(now_ns.saturating_sub(e.sample_timestamp_ns));
@@ -57,7 +68,8 @@ fn poll(client: &mut Client, span: Duration) -> Polled {
         fresh,
         too_old,
         oldest,
-        backlog,
+        backlog_read,
+        backlog_published,
     }
 }
 
@@ -108,7 +120,7 @@ fn a_frozen_daemons_backlog_is_never_fresh() {
         fresh: fresh_before,
         too_old: too_old_before,
         ..
-    } = poll(&mut client, Duration::from_millis(500));
+    } = poll(&mut client, &obs, Duration::from_millis(500));
     assert!(fresh_before > 0);
     assert_eq!(too_old_before, 0, "data older than max_age called fresh");
 
@@ -118,7 +130,7 @@ fn a_frozen_daemons_backlog_is_never_fresh() {
         fresh: fresh_frozen,
         too_old: too_old_frozen,
         ..
-    } = poll(&mut client, FREEZE);
+    } = poll(&mut client, &obs, FREEZE);
     daemon.signal(libc::SIGCONT);
     // While frozen nothing new arrives: after MAX_AGE the last estimate goes stale.
     assert!(frozen_at.elapsed() >= FREEZE);
@@ -136,14 +148,18 @@ fn a_frozen_daemons_backlog_is_never_fresh() {
         fresh: fresh_after,
         too_old: too_old_after,
         oldest,
-        backlog,
-    } = poll(&mut client, Duration::from_secs(2));
-    // The case is real: the client was handed VALID estimates published long after
-    // their sample, which a rule on the publish time alone would have called fresh.
+        backlog_read,
+        backlog_published,
+    } = poll(&mut client, &obs, Duration::from_secs(2));
+    // The case is real: VALID estimates were published long after their sample, which
+    // a rule on the publish time alone would have called fresh. (How many of them the
+    // client itself read as its newest depends on the scheduling: the daemon works
+    // through the backlog in a few milliseconds.)
     println!(
-        "{backlog} VALID estimates read that were published more than 100 ms after their sample"
+        "VALID estimates published more than 100 ms after their sample: {backlog_published}, \
+         {backlog_read} of them read by the client"
     );
-    assert!(backlog > 0, "the freeze left no backlog to judge");
+    assert!(backlog_published > 0, "the freeze left no backlog to judge");
     println!(
         "fresh readings: {fresh_before} before, {fresh_frozen} while frozen, {fresh_after} after; \
          too old but fresh: {too_old_after} (oldest {oldest:?})"
