@@ -51,7 +51,21 @@ extern "C" {
  * this one or root, or are writable by group/others: whoever controls them could plant
  * fake estimates. The message names the directory, its owner uid and mode, and the fix. */
 #define PMTEMP_ERR_UNSAFE_REGISTRY (-6)
+/* The daemon's services carry another message layout (LAYOUT_VERSION in the iceoryx2 type
+ * names): daemon and client are of different releases. PMTEMP_ERR_INCOMPATIBLE is then
+ * left for other service settings (e.g. a service another program created). */
+#define PMTEMP_ERR_LAYOUT (-7)
 #define PMTEMP_ERR_PANIC (-99)
+
+/* pmtemp_client_config.iceoryx2_log_level: iceoryx2's own console log level (process-wide;
+ * IOX2_LOG_LEVEL in the environment wins when set). */
+#define PMTEMP_LOG_TRACE 0
+#define PMTEMP_LOG_DEBUG 1
+#define PMTEMP_LOG_INFO 2
+#define PMTEMP_LOG_WARN 3
+#define PMTEMP_LOG_ERROR 4 /* default: a normal connect prints nothing */
+#define PMTEMP_LOG_FATAL 5
+#define PMTEMP_LOG_UNCHANGED (-1) /* leave iceoryx2's level as the host program set it */
 
 #define PMTEMP_AGE_UNKNOWN UINT64_MAX
 
@@ -110,6 +124,28 @@ typedef struct pmtemp_client pmtemp_client;
 int32_t pmtemp_client_connect(uint32_t drive_id, const char *namespace_, uint64_t max_age_ns,
                               pmtemp_client **out, char *error_buf, size_t error_len);
 
+/* Every setting of the Rust ClientConfig. Fill with pmtemp_client_config_default, then
+ * change what you need. Strings are copied by pmtemp_client_connect_with. */
+typedef struct pmtemp_client_config {
+    const char *namespace_;           /* NULL: "pmtemp" */
+    const char *iceoryx2_config_file; /* the daemon's iceoryx2 TOML file; NULL: iceoryx2's lookup */
+    uint64_t max_age_ns;              /* > 0; default 100 ms */
+    uint64_t retry_interval_ns;       /* > 0; reopen absent services this often; default 100 ms */
+    int32_t iceoryx2_log_level;       /* PMTEMP_LOG_*; default PMTEMP_LOG_ERROR */
+    uint32_t reserved;
+} pmtemp_client_config;
+
+#if defined(__STDC_VERSION__) && __STDC_VERSION__ >= 201112L
+_Static_assert(sizeof(pmtemp_client_config) == 40, "pmtemp_client_config layout");
+#endif
+
+/* Defaults into *out. Returns PMTEMP_OK or PMTEMP_ERR_NULL. */
+int32_t pmtemp_client_config_default(pmtemp_client_config *out);
+
+/* pmtemp_client_connect with every setting. */
+int32_t pmtemp_client_connect_with(uint32_t drive_id, const pmtemp_client_config *config,
+                                   pmtemp_client **out, char *error_buf, size_t error_len);
+
 /* Newest reading, never blocks. Returns its kind (>= 0) or a negative error code. */
 int32_t pmtemp_client_latest(pmtemp_client *client, pmtemp_reading *out);
 
@@ -117,12 +153,51 @@ int32_t pmtemp_client_latest(pmtemp_client *client, pmtemp_reading *out);
  * before, then behaves like pmtemp_client_latest. */
 int32_t pmtemp_client_wait_next(pmtemp_client *client, uint64_t timeout_ns, pmtemp_reading *out);
 
+/* DriveStatus.state */
+#define PMTEMP_DRIVE_WAITING 0 /* no sample yet */
+#define PMTEMP_DRIVE_RUNNING 1
+#define PMTEMP_DRIVE_STALE 2 /* no sample within the daemon's staleness timeout */
+#define PMTEMP_DRIVE_FAULT 3 /* two producers interleave; last_error names them */
+#define PMTEMP_STATUS_TEXT_LEN 96
+
+/* Same layout as pmtemp_shared::DriveStatus (168 bytes), published every status period. */
+typedef struct pmtemp_drive_status {
+    uint32_t drive_id;
+    uint8_t state; /* PMTEMP_DRIVE_* */
+    uint8_t table_in_use;
+    uint8_t reserved[2];
+    uint64_t publish_timestamp_ns; /* CLOCK_MONOTONIC */
+    uint64_t uptime_ns;
+    uint64_t samples_in;
+    uint64_t samples_lost;
+    uint64_t samples_invalid;
+    uint64_t samples_late;
+    uint64_t estimates_out;
+    uint64_t last_sample_age_ns; /* UINT64_MAX before the first sample */
+    char last_error[PMTEMP_STATUS_TEXT_LEN]; /* UTF-8, NUL padded (not terminated when full) */
+} pmtemp_drive_status;
+
+#if defined(__STDC_VERSION__) && __STDC_VERSION__ >= 201112L
+_Static_assert(sizeof(pmtemp_drive_status) == 168, "pmtemp_drive_status layout");
+_Static_assert(offsetof(pmtemp_drive_status, last_error) == 72, "pmtemp_drive_status layout");
+#endif
+
+/* Newest drive status (kept across reconnections), never blocks: returns 1 and fills *out,
+ * 0 when none was received yet (*out untouched), or a negative code. */
+int32_t pmtemp_client_status(pmtemp_client *client, pmtemp_drive_status *out);
+
+/* Why the last attempt to reopen the services was refused: returns its PMTEMP_ERR_* code
+ * and writes the message to buf (may be NULL), or PMTEMP_OK and "". */
+int32_t pmtemp_client_last_error(const pmtemp_client *client, char *buf, size_t len);
+
 /* Releases the handle (NULL is ignored). */
 void pmtemp_client_free(pmtemp_client *client);
 
-/* The library's layout version and sizeof(pmtemp_reading): compare with this header. */
+/* The library's layout version and struct sizes: compare with this header. */
 uint32_t pmtemp_client_layout_version(void);
 size_t pmtemp_client_reading_size(void);
+size_t pmtemp_client_config_size(void);
+size_t pmtemp_client_status_size(void);
 
 /* ---- Protection helper (pure logic, no IPC; a handle may be used from any thread, one
  * at a time). Same rules as the Rust `pmtemp_client::protection` (client/README.md):

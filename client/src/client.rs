@@ -32,8 +32,8 @@
 
 use crate::clock::monotonic_now_ns;
 use crate::reading::Reading;
-use crate::registry::{RegistryProblem, check_registry};
-use iceoryx2::node::NodeView;
+use crate::registry::{RegistryProblem, RegistryRefusal, check_registry};
+use iceoryx2::node::{NodeCreationFailure, NodeView};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -71,6 +71,13 @@ pub struct ClientConfig {
     /// default lookup (`IOX2_CONFIG`-style project, user and global files, else built-in
     /// defaults).
     pub iceoryx2_config_file: Option<PathBuf>,
+    /// iceoryx2's own console log level, set by [`Client::connect`] before anything of
+    /// iceoryx2 runs. Default [`LogLevel::Error`]: a normal connect prints nothing (iceoryx2
+    /// would otherwise warn on stderr that no config file was loaded, inside the host
+    /// program's output). `IOX2_LOG_LEVEL` in the environment wins when set, so an
+    /// operator can turn it up without a rebuild. `None` leaves the level alone, for a
+    /// host program that manages iceoryx2 logging itself (the level is process-wide).
+    pub iceoryx2_log_level: Option<LogLevel>,
 }
 
 impl Default for ClientConfig {
@@ -80,6 +87,7 @@ impl Default for ClientConfig {
             max_age: Duration::from_millis(100),
             retry_interval: Duration::from_millis(100),
             iceoryx2_config_file: None,
+            iceoryx2_log_level: Some(LogLevel::Error),
         }
     }
 }
@@ -109,26 +117,25 @@ pub enum ClientError {
     Iceoryx2Config { path: String, detail: String },
     #[error("cannot create the iceoryx2 node: {detail}")]
     Node { detail: String },
-    /// `holders` names the nodes registered at the service (name and pid): without a
-    /// `pmtemp-serve` among them, another program created it, not the daemon.
-    #[error(
-        "service {service} exists but does not match this client ({detail}); it is held by \
-         {holders}. Without `pmtemp-serve` among them another program created it with other \
-         settings (stop it; the daemon then takes the service over); otherwise the daemon \
-         was built with another message layout (this client has LAYOUT_VERSION \
-         {LAYOUT_VERSION}) or other service settings: run daemon and client from the same \
-         pmtemp release"
-    )]
+    /// The service exists but refuses this client; `cause` says why (another message
+    /// layout, other service settings, another iceoryx2 version). `holders` names the
+    /// nodes registered at the service (name and pid): without a `pmtemp-serve` among
+    /// them, another program created it, not the daemon.
+    #[error("{}", incompatible_message(.service, .cause, .detail, .holders))]
     Incompatible {
         service: String,
+        cause: Incompatibility,
         detail: String,
         holders: String,
     },
+    /// The operating system refused access: iceoryx2 0.10 makes every resource
+    /// owner-only, so only the daemon's user (and root) can consume.
     #[error(
-        "no permission to open service {service}; run as the daemon's user or as a member of \
-         its group"
+        "no permission for {resource} ({detail}): iceoryx2 gives access to the daemon's user \
+         only (owner-only files, no group access); run this program as the daemon's user \
+         (`pmtemp` in the shipped units) or as root"
     )]
-    Permission { service: String },
+    Permission { resource: String, detail: String },
     /// The service has no room for this client's port: every subscriber (or listener)
     /// slot is taken. Retrying does not help while they are held; `holders` names the
     /// nodes (name and pid) that hold them.
@@ -159,6 +166,58 @@ pub enum ClientError {
     },
 }
 
+/// Why a service that exists refuses this client.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Incompatibility {
+    /// Another payload type name: the daemon was built with another message layout
+    /// (the type names carry [`LAYOUT_VERSION`]).
+    LayoutVersion,
+    /// Same types, but settings (history, overflow, limits) this client cannot use: the
+    /// service was created by another program, or by a daemon of another release.
+    Settings,
+    /// Created with another iceoryx2 version.
+    Iceoryx2Version,
+}
+
+fn incompatible_message(
+    service: &str,
+    cause: &Incompatibility,
+    detail: &str,
+    holders: &str,
+) -> String {
+    match cause {
+        Incompatibility::LayoutVersion => format!(
+            "service {service} carries another message type than this client's (LAYOUT_VERSION \
+             {LAYOUT_VERSION}; {detail}); it is held by {holders}: the daemon was built with \
+             another message layout. Run daemon and client from the same pmtemp release"
+        ),
+        Incompatibility::Settings => format!(
+            "service {service} exists with settings this client cannot use ({detail}); it is \
+             held by {holders}. Without `pmtemp-serve` among them another program created \
+             it with its own settings (a consumer must only open, never create): stop it, \
+             and the daemon takes the service over; otherwise the daemon is of another \
+             release with other service settings: run daemon and client from the same \
+             pmtemp release"
+        ),
+        Incompatibility::Iceoryx2Version => format!(
+            "service {service} was created with another iceoryx2 version ({detail}); it is \
+             held by {holders}. Build every pmtemp program against the same iceoryx2"
+        ),
+    }
+}
+
+impl From<RegistryRefusal> for ClientError {
+    fn from(r: RegistryRefusal) -> Self {
+        ClientError::UnsafeRegistry {
+            dir: r.dir,
+            uid: r.uid,
+            mode: r.mode,
+            problem: r.problem,
+            detail: r.detail,
+        }
+    }
+}
+
 fn unsafe_registry_message(
     dir: &str,
     uid: &Option<u32>,
@@ -166,15 +225,14 @@ fn unsafe_registry_message(
     problem: &RegistryProblem,
     detail: &str,
 ) -> String {
-    let found = match (uid, mode) {
-        (Some(uid), Some(mode)) => format!("owner uid {uid}, mode {mode:o}"),
-        _ => detail.to_string(),
-    };
-    format!(
-        "refusing the iceoryx2 directory {dir} ({found}): it {problem}, so someone else could \
-         plant fake pmtemp services (fake estimates for protection); {}",
-        crate::registry::remedy(problem, dir)
-    )
+    RegistryRefusal {
+        dir: dir.to_string(),
+        uid: *uid,
+        mode: *mode,
+        problem: *problem,
+        detail: detail.to_string(),
+    }
+    .to_string()
 }
 
 /// Counters of one client, for diagnostics.
@@ -272,7 +330,7 @@ fn duration_ns(d: Duration) -> u64 {
 /// else is a refusal that retrying will not cure by itself.
 enum ServiceOpenKind {
     Absent,
-    Incompatible,
+    Incompatible(Incompatibility),
     Permission,
     Other,
 }
@@ -285,8 +343,10 @@ fn pubsub_open_kind(
         E::DoesNotExist | E::IsMarkedForDestruction | E::HangsInCreation | E::Interrupt => {
             ServiceOpenKind::Absent
         }
-        E::IncompatibleTypes
-        | E::IncompatibleMessagingPattern
+        E::IncompatibleTypes | E::UnableToAcquireTypeDefinition | E::InvalidTypeDefinition => {
+            ServiceOpenKind::Incompatible(Incompatibility::LayoutVersion)
+        }
+        E::IncompatibleMessagingPattern
         | E::IncompatibleAttributes
         | E::DoesNotSupportRequestedMinBufferSize
         | E::DoesNotSupportRequestedMinHistorySize
@@ -294,10 +354,10 @@ fn pubsub_open_kind(
         | E::DoesNotSupportRequestedAmountOfPublishers
         | E::DoesNotSupportRequestedAmountOfSubscribers
         | E::DoesNotSupportRequestedAmountOfNodes
-        | E::IncompatibleOverflowBehavior
-        | E::VersionMismatch
-        | E::UnableToAcquireTypeDefinition
-        | E::InvalidTypeDefinition => ServiceOpenKind::Incompatible,
+        | E::IncompatibleOverflowBehavior => {
+            ServiceOpenKind::Incompatible(Incompatibility::Settings)
+        }
+        E::VersionMismatch => ServiceOpenKind::Incompatible(Incompatibility::Iceoryx2Version),
         E::InsufficientPermissions => ServiceOpenKind::Permission,
         E::InternalFailure
         | E::ServiceInCorruptedState
@@ -321,8 +381,10 @@ fn event_open_kind(e: iceoryx2::service::builder::event::EventOpenError) -> Serv
         | E::DoesNotSupportRequestedAmountOfNotifiers
         | E::DoesNotSupportRequestedAmountOfListeners
         | E::DoesNotSupportRequestedMaxEventId
-        | E::DoesNotSupportRequestedAmountOfNodes
-        | E::VersionMismatch => ServiceOpenKind::Incompatible,
+        | E::DoesNotSupportRequestedAmountOfNodes => {
+            ServiceOpenKind::Incompatible(Incompatibility::Settings)
+        }
+        E::VersionMismatch => ServiceOpenKind::Incompatible(Incompatibility::Iceoryx2Version),
         E::InsufficientPermissions => ServiceOpenKind::Permission,
         E::ServiceInCorruptedState
         | E::InternalFailure
@@ -361,6 +423,11 @@ impl Client {
                 ),
             });
         }
+        if let Some(level) = config.iceoryx2_log_level {
+            // Before the first iceoryx2 call: loading iceoryx2's global config is what
+            // warns about a missing config file.
+            set_log_level_from_env_or(level);
+        }
         let ns = &config.namespace;
         let names = ServiceNames::new(ns, drive_id);
         let names = ServiceNamesIox {
@@ -377,6 +444,7 @@ impl Client {
         let builder = NodeBuilder::new()
             .name(&node_name)
             .signal_handling_mode(SignalHandlingMode::Disabled);
+        let registry_root;
         let node = match &config.iceoryx2_config_file {
             Some(path) => {
                 let text = path.to_string_lossy();
@@ -393,15 +461,27 @@ impl Client {
                 // Checked before the node exists: creating it already writes into the
                 // registry, and a planted one must not see this client at all.
                 check_registry(&iox_config)?;
+                registry_root = iox_config.global.root_path().as_str().to_string();
                 builder.config(&iox_config).create::<ipc::Service>()
             }
             None => {
                 check_registry(Config::global_config())?;
+                registry_root = Config::global_config()
+                    .global
+                    .root_path()
+                    .as_str()
+                    .to_string();
                 builder.create::<ipc::Service>()
             }
         }
-        .map_err(|e| ClientError::Node {
-            detail: format!("{e:?}"),
+        .map_err(|e| match e {
+            NodeCreationFailure::InsufficientPermissions => ClientError::Permission {
+                resource: format!("the iceoryx2 registry {registry_root}"),
+                detail: format!("{e:?} creating the node"),
+            },
+            other => ClientError::Node {
+                detail: format!("{other:?}"),
+            },
         })?;
 
         let mut client = Client {
@@ -752,13 +832,15 @@ impl Client {
         let detail = format!("{e:?}");
         Err(match kind {
             ServiceOpenKind::Absent => return Ok(None),
-            ServiceOpenKind::Incompatible => ClientError::Incompatible {
+            ServiceOpenKind::Incompatible(cause) => ClientError::Incompatible {
                 service: service.as_str().to_string(),
+                cause,
                 detail,
                 holders: self.service_holders(service, pattern),
             },
             ServiceOpenKind::Permission => ClientError::Permission {
-                service: service.as_str().to_string(),
+                resource: format!("service {}", service.as_str()),
+                detail,
             },
             ServiceOpenKind::Other => ClientError::Open {
                 service: service.as_str().to_string(),

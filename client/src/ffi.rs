@@ -9,11 +9,12 @@
 //! fed with the `pmtemp_reading` the client fills in. A protection handle is plain
 //! state (no IPC) and may be used from any thread, one at a time.
 
-use crate::client::{Client, ClientConfig, ClientError};
+use crate::client::{Client, ClientConfig, ClientError, Incompatibility};
 use crate::protection::{
     Decision, FailSafeAction, Protection, ProtectionConfig, ProtectionLevel, Reason,
 };
 use crate::reading::Reading;
+use iceoryx2::prelude::LogLevel;
 use pmtemp_shared::{DEFAULT_NAMESPACE, LAYOUT_VERSION, TemperatureEstimate};
 use std::ffi::{CStr, c_char};
 use std::panic::{AssertUnwindSafe, catch_unwind};
@@ -41,8 +42,42 @@ pub const PMTEMP_ERR_PERMISSION: i32 = -5;
 /// by group or others: whoever controls them could plant fake estimates. The message
 /// names the directory, its owner and mode, and what to do.
 pub const PMTEMP_ERR_UNSAFE_REGISTRY: i32 = -6;
+/// The daemon's services carry another message layout (another `LAYOUT_VERSION` in the
+/// payload type names): daemon and client come from different releases.
+pub const PMTEMP_ERR_LAYOUT: i32 = -7;
 /// A Rust panic was caught (a bug); the handle should be freed.
 pub const PMTEMP_ERR_PANIC: i32 = -99;
+
+/// `pmtemp_client_config.iceoryx2_log_level`: iceoryx2's own levels, plus "leave it".
+pub const PMTEMP_LOG_TRACE: i32 = 0;
+pub const PMTEMP_LOG_DEBUG: i32 = 1;
+pub const PMTEMP_LOG_INFO: i32 = 2;
+pub const PMTEMP_LOG_WARN: i32 = 3;
+pub const PMTEMP_LOG_ERROR: i32 = 4;
+pub const PMTEMP_LOG_FATAL: i32 = 5;
+/// Do not touch iceoryx2's (process-wide) log level.
+pub const PMTEMP_LOG_UNCHANGED: i32 = -1;
+
+/// [`ClientConfig`] for C; `pmtemp_client_config_default` fills in the defaults.
+#[repr(C)]
+#[derive(Debug, Clone, Copy)]
+pub struct PmtempClientConfig {
+    /// NUL-terminated namespace, or NULL for the default (`pmtemp`).
+    pub namespace_: *const c_char,
+    /// NUL-terminated path of the iceoryx2 config file the daemon uses, or NULL for
+    /// iceoryx2's own lookup.
+    pub iceoryx2_config_file: *const c_char,
+    /// Data older than this is `PMTEMP_STALE`; > 0. Default 100 ms.
+    pub max_age_ns: u64,
+    /// How often to retry opening absent services; > 0. Default 100 ms.
+    pub retry_interval_ns: u64,
+    /// `PMTEMP_LOG_*`; default `PMTEMP_LOG_ERROR` (quiet). `IOX2_LOG_LEVEL` wins when set.
+    pub iceoryx2_log_level: i32,
+    pub _reserved: u32,
+}
+
+/// One [`pmtemp_shared::DriveStatus`], as filled in by `pmtemp_client_status`.
+pub type PmtempDriveStatus = pmtemp_shared::DriveStatus;
 
 /// `age_ns` when the age is unknown.
 pub const PMTEMP_AGE_UNKNOWN: u64 = u64::MAX;
@@ -70,6 +105,10 @@ fn error_code(e: &ClientError) -> i32 {
         ClientError::InvalidConfig { .. } | ClientError::InvalidServiceName { .. } => {
             PMTEMP_ERR_ARGUMENT
         }
+        ClientError::Incompatible {
+            cause: Incompatibility::LayoutVersion,
+            ..
+        } => PMTEMP_ERR_LAYOUT,
         ClientError::Incompatible { .. } => PMTEMP_ERR_INCOMPATIBLE,
         ClientError::Permission { .. } => PMTEMP_ERR_PERMISSION,
         ClientError::UnsafeRegistry { .. } => PMTEMP_ERR_UNSAFE_REGISTRY,
@@ -151,9 +190,10 @@ fn fill(reading: &Reading) -> PmtempReading {
 }
 
 /// Connects to drive `drive_id`. `namespace` may be NULL for the default (`pmtemp`);
-/// `max_age_ns` must be > 0. On success stores a handle in `*out` and returns
-/// `PMTEMP_OK`; otherwise returns a negative code and, when `error_buf` is not NULL,
-/// writes a NUL-terminated message of at most `error_len` bytes there.
+/// `max_age_ns` must be > 0; everything else as in `pmtemp_client_config_default`. On
+/// success stores a handle in `*out` and returns `PMTEMP_OK`; otherwise returns a
+/// negative code and, when `error_buf` is not NULL, writes a NUL-terminated message of at
+/// most `error_len` bytes there.
 ///
 /// # Safety
 /// `namespace` is NULL or a NUL-terminated string; `out` is valid for writing a
@@ -167,25 +207,109 @@ pub unsafe extern "C" fn pmtemp_client_connect(
     error_buf: *mut c_char,
     error_len: usize,
 ) -> i32 {
-    let result = catch_unwind(AssertUnwindSafe(|| {
-        if out.is_null() {
-            return Err((PMTEMP_ERR_NULL, "`out` is NULL".to_string()));
+    let mut config = default_client_config();
+    config.namespace_ = namespace;
+    config.max_age_ns = max_age_ns;
+    // SAFETY: forwarded contract; `config` lives on this stack.
+    unsafe { pmtemp_client_connect_with(drive_id, &config, out, error_buf, error_len) }
+}
+
+fn default_client_config() -> PmtempClientConfig {
+    let d = ClientConfig::default();
+    PmtempClientConfig {
+        namespace_: std::ptr::null(),
+        iceoryx2_config_file: std::ptr::null(),
+        max_age_ns: u64::try_from(d.max_age.as_nanos()).unwrap_or(u64::MAX),
+        retry_interval_ns: u64::try_from(d.retry_interval.as_nanos()).unwrap_or(u64::MAX),
+        iceoryx2_log_level: PMTEMP_LOG_ERROR,
+        _reserved: 0,
+    }
+}
+
+/// Fills `*out` with the defaults: namespace and iceoryx2 config file NULL, `max_age_ns`
+/// and `retry_interval_ns` 100 ms, `iceoryx2_log_level` `PMTEMP_LOG_ERROR`. Returns
+/// `PMTEMP_OK` or `PMTEMP_ERR_NULL`.
+///
+/// # Safety
+/// `out` is NULL or valid for writing a `pmtemp_client_config`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn pmtemp_client_config_default(out: *mut PmtempClientConfig) -> i32 {
+    if out.is_null() {
+        return PMTEMP_ERR_NULL;
+    }
+    // SAFETY: non-NULL and writable per the contract.
+    unsafe { *out = default_client_config() };
+    PMTEMP_OK
+}
+
+/// A NUL-terminated UTF-8 string argument, `None` for NULL.
+///
+/// # Safety
+/// `p` is NULL or a NUL-terminated string.
+unsafe fn c_str_arg(p: *const c_char, field: &str) -> Result<Option<String>, (i32, String)> {
+    if p.is_null() {
+        return Ok(None);
+    }
+    // SAFETY: per this function's contract.
+    match unsafe { CStr::from_ptr(p) }.to_str() {
+        Ok(s) => Ok(Some(s.to_string())),
+        Err(_) => Err((PMTEMP_ERR_ARGUMENT, format!("{field} is not UTF-8"))),
+    }
+}
+
+fn log_level_from_c(level: i32) -> Result<Option<LogLevel>, (i32, String)> {
+    Ok(Some(match level {
+        PMTEMP_LOG_UNCHANGED => return Ok(None),
+        PMTEMP_LOG_TRACE => LogLevel::Trace,
+        PMTEMP_LOG_DEBUG => LogLevel::Debug,
+        PMTEMP_LOG_INFO => LogLevel::Info,
+        PMTEMP_LOG_WARN => LogLevel::Warn,
+        PMTEMP_LOG_ERROR => LogLevel::Error,
+        PMTEMP_LOG_FATAL => LogLevel::Fatal,
+        other => {
+            return Err((
+                PMTEMP_ERR_ARGUMENT,
+                format!(
+                    "client config: `iceoryx2_log_level` is {other}, expected PMTEMP_LOG_TRACE \
+                     (0) .. PMTEMP_LOG_FATAL (5) or PMTEMP_LOG_UNCHANGED (-1)"
+                ),
+            ));
         }
-        let namespace = if namespace.is_null() {
-            DEFAULT_NAMESPACE.to_string()
-        } else {
-            // SAFETY: the caller guarantees a NUL-terminated string.
-            match unsafe { CStr::from_ptr(namespace) }.to_str() {
-                Ok(s) => s.to_string(),
-                Err(_) => {
-                    return Err((PMTEMP_ERR_ARGUMENT, "namespace is not UTF-8".to_string()));
-                }
-            }
-        };
+    }))
+}
+
+/// Connects to drive `drive_id` with every setting of the Rust `ClientConfig`. Returns
+/// as `pmtemp_client_connect`.
+///
+/// # Safety
+/// `config` is valid for reading and its string pointers are NULL or NUL-terminated;
+/// `out` is valid for writing a pointer; `error_buf` is NULL or valid for `error_len`
+/// bytes.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn pmtemp_client_connect_with(
+    drive_id: u32,
+    config: *const PmtempClientConfig,
+    out: *mut *mut PmtempClient,
+    error_buf: *mut c_char,
+    error_len: usize,
+) -> i32 {
+    let result = catch_unwind(AssertUnwindSafe(|| {
+        if out.is_null() || config.is_null() {
+            return Err((PMTEMP_ERR_NULL, "`config` or `out` is NULL".to_string()));
+        }
+        // SAFETY: non-NULL and readable per the contract.
+        let c = unsafe { *config };
+        // SAFETY: the string pointers are NULL or NUL-terminated per the contract.
+        let namespace = unsafe { c_str_arg(c.namespace_, "namespace") }?
+            .unwrap_or_else(|| DEFAULT_NAMESPACE.to_string());
+        // SAFETY: as above.
+        let file = unsafe { c_str_arg(c.iceoryx2_config_file, "iceoryx2_config_file") }?;
         let config = ClientConfig {
             namespace,
-            max_age: Duration::from_nanos(max_age_ns),
-            ..ClientConfig::default()
+            max_age: Duration::from_nanos(c.max_age_ns),
+            retry_interval: Duration::from_nanos(c.retry_interval_ns),
+            iceoryx2_config_file: file.map(std::path::PathBuf::from),
+            iceoryx2_log_level: log_level_from_c(c.iceoryx2_log_level)?,
         };
         let client =
             Client::connect(drive_id, &config).map_err(|e| (error_code(&e), e.to_string()))?;
@@ -195,8 +319,89 @@ pub unsafe extern "C" fn pmtemp_client_connect(
         Ok(())
     }));
     // SAFETY: per the contract on `error_buf`/`error_len`.
-    unsafe { return_code(result, "pmtemp_client_connect", error_buf, error_len) }
+    unsafe { return_code(result, "pmtemp_client_connect_with", error_buf, error_len) }
 }
+
+/// Fills `*out` with the newest drive status received (kept across reconnections);
+/// returns 1 when there is one, 0 before the first (then `*out` is untouched), or a
+/// negative code. Never blocks. Its age: `CLOCK_MONOTONIC` now − `publish_timestamp_ns`.
+///
+/// # Safety
+/// `client` is a live handle; `out` is valid for writing a `pmtemp_drive_status`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn pmtemp_client_status(
+    client: *mut PmtempClient,
+    out: *mut PmtempDriveStatus,
+) -> i32 {
+    if client.is_null() || out.is_null() {
+        return PMTEMP_ERR_NULL;
+    }
+    let result = catch_unwind(AssertUnwindSafe(|| {
+        // SAFETY: non-NULL live handle, used by one thread at a time per the contract.
+        unsafe { &mut *client }.client.status()
+    }));
+    match result {
+        Ok(Some(s)) => {
+            // SAFETY: non-NULL and writable per the contract.
+            unsafe { *out = s };
+            1
+        }
+        Ok(None) => 0,
+        Err(_) => PMTEMP_ERR_PANIC,
+    }
+}
+
+/// Why the last attempt to reopen the services was refused: returns its code
+/// (`PMTEMP_ERR_*`) and writes its message to `buf`, or `PMTEMP_OK` (and "") when the
+/// last attempt did not fail.
+///
+/// # Safety
+/// `client` is a live handle; `buf` is NULL or valid for `len` bytes.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn pmtemp_client_last_error(
+    client: *const PmtempClient,
+    buf: *mut c_char,
+    len: usize,
+) -> i32 {
+    if client.is_null() {
+        return PMTEMP_ERR_NULL;
+    }
+    let result = catch_unwind(AssertUnwindSafe(|| {
+        // SAFETY: non-NULL live handle per the contract.
+        let c = unsafe { &*client };
+        match c.client.last_error() {
+            Some(e) => (error_code(e), e.to_string()),
+            None => (PMTEMP_OK, String::new()),
+        }
+    }));
+    match result {
+        Ok((code, msg)) => {
+            // SAFETY: per the contract on `buf`/`len`.
+            unsafe { write_message(buf, len, &msg) };
+            code
+        }
+        Err(_) => PMTEMP_ERR_PANIC,
+    }
+}
+
+/// `sizeof(pmtemp_client_config)` and `sizeof(pmtemp_drive_status)` as this library
+/// sees them.
+#[unsafe(no_mangle)]
+pub extern "C" fn pmtemp_client_config_size() -> usize {
+    std::mem::size_of::<PmtempClientConfig>()
+}
+
+#[unsafe(no_mangle)]
+pub extern "C" fn pmtemp_client_status_size() -> usize {
+    std::mem::size_of::<PmtempDriveStatus>()
+}
+
+const _: () = {
+    assert!(std::mem::size_of::<PmtempClientConfig>() == 40);
+    assert!(std::mem::offset_of!(PmtempClientConfig, max_age_ns) == 16);
+    assert!(std::mem::offset_of!(PmtempClientConfig, iceoryx2_log_level) == 32);
+    assert!(std::mem::size_of::<PmtempDriveStatus>() == 168);
+};
 
 /// Shared body of `_latest` and `_wait_next`.
 ///
@@ -687,6 +892,7 @@ mod tests {
             PMTEMP_ERR_INCOMPATIBLE,
             PMTEMP_ERR_PERMISSION,
             PMTEMP_ERR_UNSAFE_REGISTRY,
+            PMTEMP_ERR_LAYOUT,
             PMTEMP_ERR_PANIC,
         ];
         for (i, a) in codes.iter().enumerate() {

@@ -71,8 +71,10 @@ pub mod protection;
 pub mod reading;
 pub mod registry;
 
-pub use client::{Client, ClientConfig, ClientError, ClientStats};
+pub use client::{Client, ClientConfig, ClientError, ClientStats, Incompatibility};
 pub use flags::FlagNames;
+/// iceoryx2's log level, for [`ClientConfig::iceoryx2_log_level`].
+pub use iceoryx2::prelude::LogLevel;
 pub use pmtemp_shared::{DriveStatus, TemperatureEstimate};
 pub use reading::Reading;
-pub use registry::RegistryProblem;
+pub use registry::{RegistryProblem, RegistryRefusal};

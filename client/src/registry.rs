@@ -5,15 +5,15 @@
 //! directories, or may write to them, can plant service records and shared-memory
 //! segments that a client would open and believe: fake estimates, and so a protection
 //! that never derates. The daemon refuses such a registry at start; the client refuses
-//! it in [`crate::Client::connect`] with [`ClientError::UnsafeRegistry`], so that a
-//! protection program started before (or without) the daemon is not fooled either.
+//! it in [`crate::Client::connect`] with `ClientError::UnsafeRegistry` (made from this
+//! module's [`RegistryRefusal`]), so that a protection program started before (or
+//! without) the daemon is not fooled either. This module knows nothing of the client.
 //!
 //! Trusted owners are this process's effective user and root. A directory that does not
 //! exist yet is fine: iceoryx2 creates it with owner-only modes for this user. The check
 //! runs once per connect and allocates only to report a refusal; it never runs on the
 //! receive path.
 
-use crate::client::ClientError;
 use iceoryx2::config::Config;
 use std::os::unix::fs::MetadataExt;
 
@@ -47,13 +47,43 @@ impl std::fmt::Display for RegistryProblem {
     }
 }
 
+/// A registry directory refused by [`check_registry`]: `uid` and `mode` are what was
+/// found (`None` when the directory could not be inspected, then `detail` says why).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RegistryRefusal {
+    pub dir: String,
+    pub uid: Option<u32>,
+    pub mode: Option<u32>,
+    pub problem: RegistryProblem,
+    pub detail: String,
+}
+
+impl std::fmt::Display for RegistryRefusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let found = match (self.uid, self.mode) {
+            (Some(uid), Some(mode)) => format!("owner uid {uid}, mode {mode:o}"),
+            _ => self.detail.clone(),
+        };
+        write!(
+            f,
+            "refusing the iceoryx2 directory {} ({found}): it {}, so someone else could plant \
+             fake pmtemp services (fake estimates for protection); {}",
+            self.dir,
+            self.problem,
+            remedy(&self.problem, &self.dir)
+        )
+    }
+}
+
 /// What to do about `problem` at `dir`, for the error message.
-pub(crate) fn remedy(problem: &RegistryProblem, dir: &str) -> String {
+fn remedy(problem: &RegistryProblem, dir: &str) -> String {
     match problem {
         RegistryProblem::ForeignOwner { .. } => format!(
-            "remove {dir} (after checking who created it), or create it for the pmtemp user \
-             before anything runs (the daemon's deploy/pmtemp.tmpfiles does), or point both \
-             daemon and client at another iceoryx2 config"
+            "if its owner is the daemon's user, run this program as that user (iceoryx2 \
+             gives no access to other users anyway); otherwise remove {dir} (after checking \
+             who created it), or create it for the pmtemp user before anything runs (the \
+             daemon's deploy/pmtemp.tmpfiles does), or point both daemon and client at \
+             another iceoryx2 config"
         ),
         RegistryProblem::WritableByOthers => format!(
             "make it writable by its owner only: `chmod 0750 {dir}` (deploy/pmtemp.tmpfiles \
@@ -73,7 +103,7 @@ fn effective_uid() -> u32 {
 
 /// Refuses an iceoryx2 registry (root, service and node directory of `config`) that a
 /// user other than this one or root owns or may write to.
-pub fn check_registry(config: &Config) -> Result<(), ClientError> {
+pub fn check_registry(config: &Config) -> Result<(), RegistryRefusal> {
     let global = &config.global;
     let euid = effective_uid();
     for dir in [*global.root_path(), global.service_dir(), global.node_dir()] {
@@ -82,7 +112,7 @@ pub fn check_registry(config: &Config) -> Result<(), ClientError> {
     Ok(())
 }
 
-fn check_dir(dir: &str, euid: u32) -> Result<(), ClientError> {
+fn check_dir(dir: &str, euid: u32) -> Result<(), RegistryRefusal> {
     // Follows a symlink on purpose: what matters is who controls the directory iceoryx2
     // will really use, and a link planted by another user then points at that user's
     // directory, which is refused.
@@ -90,7 +120,7 @@ fn check_dir(dir: &str, euid: u32) -> Result<(), ClientError> {
         Ok(m) => m,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
         Err(e) => {
-            return Err(ClientError::UnsafeRegistry {
+            return Err(RegistryRefusal {
                 dir: dir.to_string(),
                 uid: None,
                 mode: None,
@@ -107,7 +137,7 @@ fn check_dir(dir: &str, euid: u32) -> Result<(), ClientError> {
     } else {
         return Ok(());
     };
-    Err(ClientError::UnsafeRegistry {
+    Err(RegistryRefusal {
         dir: dir.to_string(),
         uid: Some(uid),
         mode: Some(mode),
@@ -148,14 +178,11 @@ mod tests {
         for mode in [0o770, 0o757, 0o1777] {
             std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(mode)).unwrap();
             let err = check_dir(path, effective_uid()).unwrap_err();
-            let ClientError::UnsafeRegistry {
+            let RegistryRefusal {
                 problem,
                 mode: found,
                 ..
-            } = &err
-            else {
-                panic!("{err:?}");
-            };
+            } = &err;
             assert_eq!(*problem, RegistryProblem::WritableByOthers);
             assert_eq!(*found, Some(mode));
             let msg = err.to_string();
@@ -189,7 +216,7 @@ mod tests {
         assert!(
             matches!(
                 err,
-                ClientError::UnsafeRegistry {
+                RegistryRefusal {
                     problem: RegistryProblem::ForeignOwner { euid: e },
                     uid: Some(u),
                     ..

@@ -126,3 +126,38 @@ fn protection_example_derates_trips_and_goes_fail_safe() {
     let fresh: u64 = field(summary, "fresh").parse().unwrap();
     assert!(fresh > 100, "{summary}");
 }
+
+/// Quiet by default: a protection program that connects (here with no daemon, the
+/// common case at boot) prints nothing on stderr, not even iceoryx2's "No config file
+/// was loaded" warning; with `IOX2_LOG_LEVEL=info`, which the client honours, iceoryx2
+/// does talk, so the check can see its output.
+#[test]
+fn a_connect_prints_nothing_on_stderr_unless_iox2_log_level_asks() {
+    let exe = std::env::current_exe()
+        .unwrap()
+        .parent()
+        .and_then(|deps| deps.parent())
+        .unwrap()
+        .join("examples/protection");
+    let run = |iox2_log_level: Option<&str>| {
+        let ns = unique_namespace("quiet");
+        let mut cmd = Command::new(&exe);
+        cmd.args(["--namespace", &ns, "--drive", "0"])
+            .args(["--warn-c", "110", "--derate-c", "120", "--trip-c", "140"])
+            .args(["--max-age-ms", "50", "--duration-s", "0.3"])
+            .env_remove("IOX2_LOG_LEVEL");
+        if let Some(level) = iox2_log_level {
+            cmd.env("IOX2_LOG_LEVEL", level);
+        }
+        let out = cmd.output().unwrap();
+        assert!(out.status.success(), "{out:?}");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let quiet = run(None);
+    assert!(quiet.is_empty(), "a normal connect printed:\n{quiet}");
+    let loud = run(Some("info"));
+    assert!(
+        loud.contains("config"),
+        "with IOX2_LOG_LEVEL=info iceoryx2 should report its config lookup:\n{loud}"
+    );
+}

@@ -51,6 +51,7 @@ impl Registry {
             max_age: Duration::from_millis(100),
             retry_interval: Duration::from_millis(20),
             iceoryx2_config_file: Some(self.config_file.clone()),
+            ..ClientConfig::default()
         }
     }
 }

@@ -1,5 +1,7 @@
-/* Exercises pmtemp_client.h against libpmtemp_client.so: usage `smoke NAMESPACE`.
- * Prints one line per phase; exit 0 only if a fresh estimate of 77 degC arrived. */
+/* Exercises pmtemp_client.h against libpmtemp_client.so: usage `smoke NAMESPACE
+ * [ICEORYX2_CONFIG_FILE]`. Prints one line per phase; exit 0 only if a fresh estimate of
+ * 77 degC and a drive status arrived. Uses pmtemp_client_connect_with (every setting of
+ * the Rust ClientConfig) and must print nothing on stderr (quiet by default). */
 #include "pmtemp_client.h"
 
 #include <stdio.h>
@@ -41,8 +43,8 @@ static int protect(const pmtemp_reading *r) {
 }
 
 int main(int argc, char **argv) {
-    if (argc != 2) {
-        fprintf(stderr, "usage: smoke NAMESPACE\n");
+    if (argc != 2 && argc != 3) {
+        fprintf(stderr, "usage: smoke NAMESPACE [ICEORYX2_CONFIG_FILE]\n");
         return 2;
     }
     if (pmtemp_client_layout_version() != PMTEMP_LAYOUT_VERSION ||
@@ -57,26 +59,69 @@ int main(int argc, char **argv) {
         return 4;
     }
     printf("REFUSED %s\n", err);
-    int32_t rc = pmtemp_client_connect(0, argv[1], 200000000u, &c, err, sizeof err);
+    if (pmtemp_client_config_size() != sizeof(pmtemp_client_config) ||
+        pmtemp_client_status_size() != sizeof(pmtemp_drive_status)) {
+        fprintf(stderr, "client header does not match the library\n");
+        return 3;
+    }
+    pmtemp_client_config cfg;
+    pmtemp_client_config_default(&cfg);
+    if (cfg.max_age_ns != 100000000u || cfg.retry_interval_ns != 100000000u ||
+        cfg.iceoryx2_log_level != PMTEMP_LOG_ERROR || cfg.namespace_ != NULL) {
+        fprintf(stderr, "unexpected client defaults\n");
+        return 13;
+    }
+    cfg.namespace_ = argv[1];
+    cfg.max_age_ns = 200000000u;
+    cfg.retry_interval_ns = 0;
+    if (pmtemp_client_connect_with(0, &cfg, &c, err, sizeof err) != PMTEMP_ERR_ARGUMENT) {
+        fprintf(stderr, "retry interval 0 was accepted\n");
+        return 4;
+    }
+    printf("REFUSED %s\n", err);
+    cfg.retry_interval_ns = 20000000u; /* the daemon may start after us: look every 20 ms */
+    cfg.iceoryx2_config_file = argc > 2 ? argv[2] : NULL;
+    int32_t rc = pmtemp_client_connect_with(0, &cfg, &c, err, sizeof err);
     if (rc != PMTEMP_OK) {
         fprintf(stderr, "connect: %d %s\n", rc, err);
         return 5;
     }
-    pmtemp_reading r;
-    for (int i = 0; i < 300; i++) {
+    if (pmtemp_client_last_error(c, err, sizeof err) != PMTEMP_OK || err[0] != 0) {
+        fprintf(stderr, "unexpected last error %s\n", err);
+        return 14;
+    }
+    pmtemp_reading r, fresh_reading;
+    int fresh = 0;
+    pmtemp_drive_status st;
+    int have_status = 0;
+    for (int i = 0; i < 500 && !(fresh && have_status); i++) {
         rc = pmtemp_client_wait_next(c, 10000000u, &r);
         if (rc < 0) {
             fprintf(stderr, "wait_next: %d\n", rc);
             return 6;
         }
-        if (rc == PMTEMP_FRESH && r.estimate.t_magnet_filtered_c == 77.0) {
+        if (!fresh && rc == PMTEMP_FRESH && r.estimate.t_magnet_filtered_c == 77.0) {
             printf("FRESH t_c=%.2f flags=%u age_ns_known=%d\n", r.estimate.t_magnet_filtered_c,
                    r.estimate.flags, r.age_ns != PMTEMP_AGE_UNKNOWN);
-            pmtemp_client_free(c);
-            return protect(&r);
+            fresh = 1;
+            fresh_reading = r;
+        }
+        int32_t s = pmtemp_client_status(c, &st);
+        if (s < 0) {
+            fprintf(stderr, "status: %d\n", s);
+            return 15;
+        }
+        if (s == 1 && !have_status) {
+            have_status = 1;
+            printf("STATUS drive=%u state=%u samples_in=%llu last_error=%.*s\n", st.drive_id,
+                   st.state, (unsigned long long)st.samples_in, PMTEMP_STATUS_TEXT_LEN,
+                   st.last_error);
         }
     }
-    fprintf(stderr, "no fresh estimate, last kind %d\n", rc);
     pmtemp_client_free(c);
-    return 7;
+    if (!fresh || !have_status) {
+        fprintf(stderr, "fresh=%d status=%d, last kind %d\n", fresh, have_status, rc);
+        return 7;
+    }
+    return protect(&fresh_reading);
 }

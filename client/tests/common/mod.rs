@@ -37,11 +37,18 @@ pub struct FakeDaemon {
 
 impl FakeDaemon {
     pub fn start(namespace: &str, drive_id: u32) -> FakeDaemon {
+        Self::start_in(namespace, drive_id, None)
+    }
+
+    /// As [`FakeDaemon::start`], in the registry of an iceoryx2 config of its own.
+    pub fn start_in(namespace: &str, drive_id: u32, config: Option<&Config>) -> FakeDaemon {
         let names = ServiceNames::new(namespace, drive_id);
-        let node = NodeBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .expect("create node");
+        let builder = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled);
+        let builder = match config {
+            Some(c) => builder.config(c),
+            None => builder,
+        };
+        let node = builder.create::<ipc::Service>().expect("create node");
         let estimates = node
             .service_builder(&ServiceName::new(&names.estimates).unwrap())
             .publish_subscribe::<TemperatureEstimate>()
@@ -131,4 +138,59 @@ impl FakeDaemon {
             .update_connections()
             .expect("update connections");
     }
+}
+
+/// The `DT_SONAME` of a 64-bit little-endian ELF shared library (x86_64, aarch64), read
+/// from its dynamic section: no dependency on binutils' `readelf`. `Err` says what is
+/// wrong with the file; `Ok(None)` is a library without SONAME.
+pub fn elf_soname(path: &std::path::Path) -> Result<Option<String>, String> {
+    let data = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let u16_at = |o: usize| data.get(o..o + 2).map(|b| u16::from_le_bytes([b[0], b[1]]));
+    let u32_at = |o: usize| {
+        data.get(o..o + 4)
+            .map(|b| u32::from_le_bytes(b.try_into().unwrap()))
+    };
+    let u64_at = |o: usize| {
+        data.get(o..o + 8)
+            .map(|b| u64::from_le_bytes(b.try_into().unwrap()) as usize)
+    };
+    if data.get(0..6) != Some(&[0x7f, b'E', b'L', b'F', 2, 1]) {
+        return Err(format!(
+            "{} is not a 64-bit little-endian ELF file",
+            path.display()
+        ));
+    }
+    let bad = || format!("{}: truncated ELF headers", path.display());
+    let shoff = u64_at(0x28).ok_or_else(bad)?;
+    let shentsize = usize::from(u16_at(0x3a).ok_or_else(bad)?);
+    let shnum = usize::from(u16_at(0x3c).ok_or_else(bad)?);
+    let section = |i: usize| shoff + i * shentsize;
+    for i in 0..shnum {
+        const SHT_DYNAMIC: u32 = 6;
+        if u32_at(section(i) + 4).ok_or_else(bad)? != SHT_DYNAMIC {
+            continue;
+        }
+        let (offset, size) = (
+            u64_at(section(i) + 24).ok_or_else(bad)?,
+            u64_at(section(i) + 32).ok_or_else(bad)?,
+        );
+        let strtab = u32_at(section(i) + 40).ok_or_else(bad)? as usize;
+        let str_offset = u64_at(section(strtab) + 24).ok_or_else(bad)?;
+        for entry in (offset..offset + size).step_by(16) {
+            const DT_NULL: usize = 0;
+            const DT_SONAME: usize = 14;
+            match u64_at(entry).ok_or_else(bad)? {
+                DT_NULL => break,
+                DT_SONAME => {
+                    let start = str_offset + u64_at(entry + 8).ok_or_else(bad)?;
+                    let name = data.get(start..).ok_or_else(bad)?;
+                    let end = name.iter().position(|&b| b == 0).ok_or_else(bad)?;
+                    return Ok(Some(String::from_utf8_lossy(&name[..end]).into_owned()));
+                }
+                _ => {}
+            }
+        }
+        return Ok(None);
+    }
+    Err(format!("{} has no dynamic section", path.display()))
 }
