@@ -208,6 +208,13 @@ fn incompatible_message(
 
 impl From<RegistryRefusal> for ClientError {
     fn from(r: RegistryRefusal) -> Self {
+        if r.problem == RegistryProblem::PermissionDenied {
+            // Another user's registry: a permission problem, not a planted registry.
+            return ClientError::Permission {
+                resource: format!("the iceoryx2 registry directory {}", r.dir),
+                detail: r.detail,
+            };
+        }
         ClientError::UnsafeRegistry {
             dir: r.dir,
             uid: r.uid,

@@ -27,9 +27,13 @@ pub enum RegistryProblem {
     },
     /// Group or others may write to it (mode bits 0o022).
     WritableByOthers,
-    /// Its metadata cannot be read (other than "does not exist"), so it cannot be
-    /// vouched for.
+    /// Its metadata cannot be read (other than "does not exist" or "permission
+    /// denied"), so it cannot be vouched for.
     Unreadable,
+    /// This user may not look into it: the registry of another user (the daemon's,
+    /// 0750), which iceoryx2 would refuse anyway. Not a planted registry but a
+    /// permission problem; the client reports it as `ClientError::Permission`.
+    PermissionDenied,
 }
 
 impl std::fmt::Display for RegistryProblem {
@@ -43,6 +47,7 @@ impl std::fmt::Display for RegistryProblem {
                 f.write_str("may be written by users other than its owner")
             }
             RegistryProblem::Unreadable => f.write_str("cannot be inspected"),
+            RegistryProblem::PermissionDenied => f.write_str("may not be read by this user"),
         }
     }
 }
@@ -89,7 +94,7 @@ fn remedy(problem: &RegistryProblem, dir: &str) -> String {
             "make it writable by its owner only: `chmod 0750 {dir}` (deploy/pmtemp.tmpfiles \
              creates it so)"
         ),
-        RegistryProblem::Unreadable => format!(
+        RegistryProblem::Unreadable | RegistryProblem::PermissionDenied => format!(
             "make {dir} and its parents searchable by this user, or run as the daemon's user"
         ),
     }
@@ -124,7 +129,11 @@ fn check_dir(dir: &str, euid: u32) -> Result<(), RegistryRefusal> {
                 dir: dir.to_string(),
                 uid: None,
                 mode: None,
-                problem: RegistryProblem::Unreadable,
+                problem: if e.kind() == std::io::ErrorKind::PermissionDenied {
+                    RegistryProblem::PermissionDenied
+                } else {
+                    RegistryProblem::Unreadable
+                },
                 detail: e.to_string(),
             });
         }

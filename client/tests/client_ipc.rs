@@ -5,7 +5,7 @@ mod common;
 
 use common::{FakeDaemon, unique_namespace};
 use iceoryx2::prelude::*;
-use pmtemp_client::{Client, ClientConfig, ClientError, Reading};
+use pmtemp_client::{Client, ClientConfig, ClientError, Incompatibility, Reading};
 use pmtemp_shared::{DriveState, DriveStatus, ServiceNames, flags};
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
@@ -372,12 +372,62 @@ fn a_service_with_another_layout_is_refused_with_a_clear_error() {
         .open_or_create()
         .unwrap();
     let err = Client::connect(0, &config(&ns)).unwrap_err();
-    assert!(matches!(err, ClientError::Incompatible { .. }), "{err:?}");
+    assert!(
+        matches!(
+            err,
+            ClientError::Incompatible {
+                cause: Incompatibility::LayoutVersion,
+                ..
+            }
+        ),
+        "{err:?}"
+    );
     let msg = err.to_string();
     assert!(
         msg.contains(&names.estimates) && msg.contains("LAYOUT_VERSION"),
         "{msg}"
     );
+    assert!(!msg.contains("settings this client cannot use"), "{msg}");
+}
+
+/// A consumer that created the estimates service itself, with iceoryx2's defaults (no
+/// history), as iceoryx2's own examples do: the error says that the settings differ and
+/// who holds the service, not that the daemon has another layout.
+#[test]
+fn a_service_created_with_other_settings_is_named_as_such_with_its_holder() {
+    let ns = unique_namespace("squat");
+    let names = ServiceNames::new(&ns, 0);
+    let node = NodeBuilder::new()
+        .name(&NodeName::new("careless-consumer").unwrap())
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .unwrap();
+    let _squatted = node
+        .service_builder(&ServiceName::new(&names.estimates).unwrap())
+        .publish_subscribe::<pmtemp_shared::TemperatureEstimate>()
+        .open_or_create()
+        .unwrap();
+    let err = Client::connect(0, &config(&ns)).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            ClientError::Incompatible {
+                cause: Incompatibility::Settings,
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+    let msg = err.to_string();
+    let holder = format!("`careless-consumer` pid {}", std::process::id());
+    assert!(
+        msg.contains("settings this client cannot use")
+            && msg.contains("DoesNotSupportRequestedMinHistorySize")
+            && msg.contains(&holder)
+            && msg.contains("never create"),
+        "{msg}"
+    );
+    assert!(!msg.contains("LAYOUT_VERSION"), "{msg}");
 }
 
 #[test]

@@ -161,3 +161,45 @@ fn a_connect_prints_nothing_on_stderr_unless_iox2_log_level_asks() {
         "with IOX2_LOG_LEVEL=info iceoryx2 should report its config lookup:\n{loud}"
     );
 }
+
+/// A protection program of a user other than the daemon's (here `nobody`, while the
+/// registry and the services belong to root) gets a permission error that says so,
+/// not an "unsafe registry" or an opaque node-creation failure. Needs root to start the
+/// child as another user (CI and the developer machines run as root).
+#[test]
+fn another_user_gets_a_permission_error_that_says_so() {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        println!("NOT RUN: needs root to start a child as `nobody`");
+        return;
+    }
+    use std::os::unix::process::CommandExt;
+    let exe = std::env::current_exe()
+        .unwrap()
+        .parent()
+        .and_then(|deps| deps.parent())
+        .unwrap()
+        .join("examples/protection");
+    let ns = unique_namespace("other-user");
+    // The daemon's (root's) registry and services exist.
+    let _daemon = FakeDaemon::start(&ns, 0);
+    let out = Command::new(&exe)
+        .args(["--namespace", &ns, "--drive", "0"])
+        .args(["--warn-c", "110", "--derate-c", "120", "--trip-c", "140"])
+        .args(["--duration-s", "0.2"])
+        .uid(65534)
+        .gid(65534)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("no permission for the iceoryx2 registry")
+            && stderr.contains("run this program as the daemon's user"),
+        "{stderr}"
+    );
+    assert!(
+        !stderr.contains("refusing the iceoryx2 directory"),
+        "{stderr}"
+    );
+}

@@ -454,3 +454,57 @@ fn header_status_codes_match_the_library() {
         assert_eq!(define(name), code, "{name}");
     }
 }
+
+/// The C codes tell another layout (`PMTEMP_ERR_LAYOUT`) from a service with other
+/// settings (`PMTEMP_ERR_INCOMPATIBLE`, e.g. created by a careless consumer).
+#[test]
+fn c_error_codes_name_layout_and_settings_apart() {
+    use iceoryx2::prelude::*;
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .unwrap();
+    let try_connect = |ns: &str| {
+        let ns = CString::new(ns).unwrap();
+        let mut handle = std::ptr::null_mut();
+        let mut err = [0 as c_char; 1024];
+        // SAFETY: valid string, out pointer and buffer.
+        let rc = unsafe {
+            pmtemp_client_connect(
+                0,
+                ns.as_ptr(),
+                MAX_AGE_NS,
+                &mut handle,
+                err.as_mut_ptr(),
+                err.len(),
+            )
+        };
+        assert!(handle.is_null());
+        // SAFETY: NUL-terminated by the library.
+        let msg = unsafe { CStr::from_ptr(err.as_ptr()) }
+            .to_string_lossy()
+            .into_owned();
+        (rc, msg)
+    };
+    let layout_ns = unique_namespace("c-layout");
+    let names = pmtemp_shared::ServiceNames::new(&layout_ns, 0);
+    let _other_layout = node
+        .service_builder(&ServiceName::new(&names.estimates).unwrap())
+        .publish_subscribe::<[u64; 13]>()
+        .open_or_create()
+        .unwrap();
+    let (rc, msg) = try_connect(&layout_ns);
+    assert_eq!(rc, PMTEMP_ERR_LAYOUT, "{msg}");
+    assert!(msg.contains("LAYOUT_VERSION"), "{msg}");
+
+    let settings_ns = unique_namespace("c-settings");
+    let names = pmtemp_shared::ServiceNames::new(&settings_ns, 0);
+    let _defaults = node
+        .service_builder(&ServiceName::new(&names.estimates).unwrap())
+        .publish_subscribe::<pmtemp_shared::TemperatureEstimate>()
+        .open_or_create()
+        .unwrap();
+    let (rc, msg) = try_connect(&settings_ns);
+    assert_eq!(rc, PMTEMP_ERR_INCOMPATIBLE, "{msg}");
+    assert!(msg.contains("settings this client cannot use"), "{msg}");
+}
