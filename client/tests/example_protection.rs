@@ -180,17 +180,28 @@ fn another_user_gets_a_permission_error_that_says_so() {
         .and_then(|deps| deps.parent())
         .unwrap()
         .join("examples/protection");
+    // A copy `nobody` can execute wherever this checkout lies (CI's clone may sit below
+    // a directory other users cannot enter).
+    use std::os::unix::fs::PermissionsExt;
+    let dir = std::env::temp_dir().join(format!("pmtemp-other-user-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let copy = dir.join("protection");
+    std::fs::copy(&exe, &copy).unwrap();
+    std::fs::set_permissions(&copy, std::fs::Permissions::from_mode(0o755)).unwrap();
     let ns = unique_namespace("other-user");
     // The daemon's (root's) registry and services exist.
     let _daemon = FakeDaemon::start(&ns, 0);
-    let out = Command::new(&exe)
+    let out = Command::new(&copy)
         .args(["--namespace", &ns, "--drive", "0"])
         .args(["--warn-c", "110", "--derate-c", "120", "--trip-c", "140"])
         .args(["--duration-s", "0.2"])
         .uid(65534)
         .gid(65534)
+        .current_dir(&dir)
         .output()
         .unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(
