@@ -126,3 +126,91 @@ fn protection_example_derates_trips_and_goes_fail_safe() {
     let fresh: u64 = field(summary, "fresh").parse().unwrap();
     assert!(fresh > 100, "{summary}");
 }
+
+/// Quiet by default: a protection program that connects (here with no daemon, the
+/// common case at boot) prints nothing on stderr, not even iceoryx2's "No config file
+/// was loaded" warning; with `IOX2_LOG_LEVEL=info`, which the client honours, iceoryx2
+/// does talk, so the check can see its output.
+#[test]
+fn a_connect_prints_nothing_on_stderr_unless_iox2_log_level_asks() {
+    let exe = std::env::current_exe()
+        .unwrap()
+        .parent()
+        .and_then(|deps| deps.parent())
+        .unwrap()
+        .join("examples/protection");
+    let run = |iox2_log_level: Option<&str>| {
+        let ns = unique_namespace("quiet");
+        let mut cmd = Command::new(&exe);
+        cmd.args(["--namespace", &ns, "--drive", "0"])
+            .args(["--warn-c", "110", "--derate-c", "120", "--trip-c", "140"])
+            .args(["--max-age-ms", "50", "--duration-s", "0.3"])
+            .env_remove("IOX2_LOG_LEVEL");
+        if let Some(level) = iox2_log_level {
+            cmd.env("IOX2_LOG_LEVEL", level);
+        }
+        let out = cmd.output().unwrap();
+        assert!(out.status.success(), "{out:?}");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let quiet = run(None);
+    assert!(quiet.is_empty(), "a normal connect printed:\n{quiet}");
+    let loud = run(Some("info"));
+    assert!(
+        loud.contains("config"),
+        "with IOX2_LOG_LEVEL=info iceoryx2 should report its config lookup:\n{loud}"
+    );
+}
+
+/// A protection program of a user other than the daemon's (here `nobody`, while the
+/// registry and the services belong to root) gets a permission error that says so,
+/// not an "unsafe registry" or an opaque node-creation failure. Needs root to start the
+/// child as another user (CI and the developer machines run as root).
+#[test]
+fn another_user_gets_a_permission_error_that_says_so() {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        println!("NOT RUN: needs root to start a child as `nobody`");
+        return;
+    }
+    use std::os::unix::process::CommandExt;
+    let exe = std::env::current_exe()
+        .unwrap()
+        .parent()
+        .and_then(|deps| deps.parent())
+        .unwrap()
+        .join("examples/protection");
+    // A copy `nobody` can execute wherever this checkout lies (CI's clone may sit below
+    // a directory other users cannot enter).
+    use std::os::unix::fs::PermissionsExt;
+    let dir = std::env::temp_dir().join(format!("pmtemp-other-user-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let copy = dir.join("protection");
+    std::fs::copy(&exe, &copy).unwrap();
+    std::fs::set_permissions(&copy, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let ns = unique_namespace("other-user");
+    // The daemon's (root's) registry and services exist.
+    let _daemon = FakeDaemon::start(&ns, 0);
+    let out = Command::new(&copy)
+        .args(["--namespace", &ns, "--drive", "0"])
+        .args(["--warn-c", "110", "--derate-c", "120", "--trip-c", "140"])
+        .args(["--duration-s", "0.2"])
+        .uid(65534)
+        .gid(65534)
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("no permission for the iceoryx2 registry")
+            && stderr.contains("run this program as the daemon's user"),
+        "{stderr}"
+    );
+    assert!(
+        !stderr.contains("refusing the iceoryx2 directory"),
+        "{stderr}"
+    );
+}
