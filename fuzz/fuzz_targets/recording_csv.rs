@@ -3,7 +3,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use pmtemp_service::recording::csv_io::read_csv;
+use pmtemp_recording::csv_io::read_csv;
 use std::path::Path;
 
 fuzz_target!(|data: &[u8]| {

@@ -3,7 +3,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use pmtemp_service::recording::binary::read_binary;
+use pmtemp_recording::binary::read_binary;
 use std::path::Path;
 
 fuzz_target!(|data: &[u8]| {

@@ -2,7 +2,7 @@
 //! fuzzer spends its time in the decoders and validators behind them rather than on
 //! CRC mismatches, and the reader option sets every input is tried with.
 
-use pmtemp_service::recording::{ColumnMap, ReadOptions};
+use pmtemp_recording::{ColumnMap, ReadOptions};
 
 /// Table file magic and version (`pmtemp_tables::file`), repeated so that an input can be
 /// wrapped into a well-formed envelope.
@@ -56,7 +56,7 @@ fn put_u32(bytes: &mut [u8], at: usize, v: u32) {
 }
 
 /// Number of columns a `.pmrec` header body declares, following the layout of
-/// `pmtemp_service::recording::binary` (block_rows, metadata pairs, column names).
+/// `pmtemp_recording::binary` (block_rows, metadata pairs, column names).
 fn pmrec_columns(body: &[u8]) -> Option<usize> {
     let mut at = 4; // block_rows
     let n_meta = u32_at(body, at)? as usize;

@@ -8,7 +8,6 @@ pub mod daemon;
 pub mod ipc;
 pub mod loadtest;
 pub mod producer;
-pub mod recording;
 pub mod report;
 pub mod rt;
 pub mod transport;

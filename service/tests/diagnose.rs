@@ -230,9 +230,8 @@ fn the_command_adds_the_effect_and_a_second_run_adds_nothing() {
     let p = |n: &str| -> PathBuf { dir.path().join(n) };
     let s = |p: &PathBuf| p.display().to_string();
     model().save(&p("tables.pmtt")).unwrap();
-    pmtemp_service::recording::write(&p("vdc.pmrec"), &sim("validate-vdc", "")).unwrap();
-    pmtemp_service::recording::write(&p("vdc-43.pmrec"), &sim("validate-vdc", "seed = 43"))
-        .unwrap();
+    pmtemp_recording::write(&p("vdc.pmrec"), &sim("validate-vdc", "")).unwrap();
+    pmtemp_recording::write(&p("vdc-43.pmrec"), &sim("validate-vdc", "seed = 43")).unwrap();
     let (ok, stdout, stderr) = run(&[
         "diagnose",
         "--tables",
@@ -355,7 +354,7 @@ fn short_holds_at_2_khz_are_diagnosed_on_calibrations_segments() {
             diag.segments.len()
         );
         // The real command accepts it (it may or may not find an effect).
-        pmtemp_service::recording::write(&p("rec.pmrec"), &rec).unwrap();
+        pmtemp_recording::write(&p("rec.pmrec"), &rec).unwrap();
         let (ok, stdout, stderr) = run(&[
             "diagnose",
             "--tables",

@@ -4,9 +4,9 @@
 use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
 
-use pmtemp_service::recording::{
-    self, BinaryReader, BinaryWriter, ColumnMap, Location, ReadOptions, RecordingError,
-    RecordingReader, RecordingWriter,
+use pmtemp_recording::{
+    self as recording, BinaryReader, BinaryWriter, ColumnMap, Location, ReadOptions,
+    RecordingError, RecordingReader, RecordingWriter,
     binary::{MAGIC, read_binary, write_binary},
     csv_io::{read_csv, write_csv},
 };

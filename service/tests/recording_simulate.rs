@@ -3,8 +3,8 @@
 
 use std::path::Path;
 
+use pmtemp_recording::{self as recording, ReadOptions};
 use pmtemp_service::cmd::simulate::{Args, list_text, run};
-use pmtemp_service::recording::{self, ReadOptions};
 use pmtemp_sim::Scenario;
 use pmtemp_tables::recording::Recording;
 

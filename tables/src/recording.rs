@@ -1,7 +1,7 @@
 //! In-memory form of a bench or field recording: named channels, one value per row.
 //!
 //! Columnar because calibration scans whole channels. Reading and writing files (CSV,
-//! binary) lives in `pmtemp-service`; this module is pure data so that the simulator,
+//! binary) lives in `pmtemp-recording`; this module is pure data so that the simulator,
 //! calibration and the offline estimator share one type.
 
 use pmtemp_shared::{AUX_CHANNELS, InverterSample, channel};

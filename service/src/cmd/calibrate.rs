@@ -15,8 +15,8 @@ use pmtemp_tables::calibration::{self, Calibration, RecordingSegments};
 use pmtemp_tables::recording::names;
 
 use super::common_input::{self, InputArgs, StepBars};
-use crate::recording::{ReadOptions, RecordingReader};
 use crate::report;
+use pmtemp_recording::{ReadOptions, RecordingReader};
 
 #[derive(Debug, clap::Args)]
 #[command(arg_required_else_help = true)]
@@ -169,7 +169,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut holdouts = Vec::new();
     if args.report.is_some() {
         for path in &args.holdout {
-            let rec = crate::recording::read(path, &opts)?;
+            let rec = pmtemp_recording::read(path, &opts)?;
             holdouts.push(report::HoldoutRun::evaluate(
                 &path.display().to_string(),
                 rec,
@@ -208,7 +208,7 @@ pub fn identify_thermal(
 ) -> anyhow::Result<pmtemp_tables::thermal::ThermalModel> {
     let mut recordings = Vec::new();
     for path in paths {
-        recordings.push(crate::recording::read(path, opts)?);
+        recordings.push(pmtemp_recording::read(path, opts)?);
     }
     let refs: Vec<_> = recordings.iter().collect();
     pmtemp_tables::thermal::identify(&refs, &Default::default()).with_context(|| {

@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use pmtemp_tables::calibration::Progress;
 
 use super::estimate::{EstimatorSetup, resolve_estimator};
-use crate::recording::{ColumnMap, ReadOptions};
+use pmtemp_recording::{ColumnMap, ReadOptions};
 
 /// How to read the recordings and which estimator settings score them.
 #[derive(Debug, Clone, Default, clap::Args)]

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 
-use crate::recording::{ColumnMap, ReadOptions, RecordingReader, RecordingWriter};
+use pmtemp_recording::{ColumnMap, ReadOptions, RecordingReader, RecordingWriter};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -51,7 +51,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             writer.write_recording(&chunk)?;
             rows += chunk.len();
         }
-        Ok::<_, crate::recording::RecordingError>(())
+        Ok::<_, pmtemp_recording::RecordingError>(())
     })();
     if let Err(e) = copied {
         writer.abandon();

@@ -28,8 +28,8 @@ use pmtemp_tables::{CalibratedModel, CreationInfo, Estimator};
 
 use super::common_input::{self, InputArgs, StepBars};
 use super::estimate::{self, EstimatorSetup};
-use crate::recording::{self as rec_io, ReadOptions};
 use crate::report::plots;
+use pmtemp_recording::{self as rec_io, ReadOptions};
 
 #[derive(Debug, clap::Args)]
 #[command(arg_required_else_help = true)]

@@ -36,7 +36,7 @@ use pmtemp_tables::{CalibratedModel, Estimator, EstimatorConfig};
 
 use super::common_input::InputArgs;
 use crate::daemon::builtin;
-use crate::recording::{self as rec_io};
+use pmtemp_recording::{self as rec_io};
 
 #[derive(Debug, clap::Args)]
 #[command(arg_required_else_help = true)]

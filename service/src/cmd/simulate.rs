@@ -8,7 +8,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use pmtemp_sim::{Scenario, Simulator};
 
-use crate::recording;
+use pmtemp_recording as recording;
 
 #[derive(Debug, clap::Args)]
 #[command(arg_required_else_help = true)]

@@ -137,7 +137,7 @@ impl ReplaySource {
 
     /// Reads a CSV or binary recording (format by extension) into memory.
     pub fn open(path: &std::path::Path, aux_names: &[String]) -> anyhow::Result<Self> {
-        let recording = crate::recording::read(path, &crate::recording::ReadOptions::default())?;
+        let recording = pmtemp_recording::read(path, &pmtemp_recording::ReadOptions::default())?;
         Self::new(recording, aux_names, path.display().to_string()).map_err(anyhow::Error::msg)
     }
 

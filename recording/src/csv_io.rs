@@ -17,8 +17,8 @@ use std::path::{Path, PathBuf};
 
 use pmtemp_tables::recording::Recording;
 
-use super::error::{Location, RecordingError};
-use super::schema::{Builder, Checker, Mode, Plan, ReadOptions, validate_for_writing};
+use crate::error::{Location, RecordingError};
+use crate::schema::{Builder, Checker, Mode, Plan, ReadOptions, validate_for_writing};
 
 /// Reads a CSV recording chunk by chunk.
 ///

@@ -12,7 +12,7 @@ use std::str::FromStr;
 
 use pmtemp_tables::recording::{AuxChannel, Recording, names};
 
-use super::error::{Location, RecordingError};
+use crate::error::{Location, RecordingError};
 
 /// Metadata key holding the number of pole pairs (used to turn `speed_rpm` into
 /// `omega_e_rad_s`).

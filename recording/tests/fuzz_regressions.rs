@@ -8,9 +8,9 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use pmtemp_service::recording::binary::{read_binary, write_binary};
-use pmtemp_service::recording::csv_io::read_csv;
-use pmtemp_service::recording::{ColumnMap, ReadOptions};
+use pmtemp_recording::binary::{read_binary, write_binary};
+use pmtemp_recording::csv_io::read_csv;
+use pmtemp_recording::{ColumnMap, ReadOptions};
 use proptest::prelude::*;
 
 /// Records the largest single allocation, so that a test can show that a reader's memory

@@ -30,9 +30,9 @@ use std::path::{Path, PathBuf};
 
 use pmtemp_tables::recording::Recording;
 
-use super::csv_io::channels_matching;
-use super::error::{Location, RecordingError};
-use super::schema::{Builder, Checker, Mode, Plan, ReadOptions, validate_for_writing};
+use crate::csv_io::channels_matching;
+use crate::error::{Location, RecordingError};
+use crate::schema::{Builder, Checker, Mode, Plan, ReadOptions, validate_for_writing};
 
 pub const MAGIC: [u8; 8] = *b"PMTEMPRC";
 pub const VERSION: u32 = 1;

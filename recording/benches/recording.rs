@@ -1,12 +1,12 @@
 //! Recording read/write throughput, in rows per second, to extrapolate to one hour of
 //! 10 kHz capture (36 M rows; the calibration budget for that is 60 s in total).
 //!
-//! `cargo bench -p pmtemp-service --bench recording`
+//! `cargo bench -p pmtemp-recording --bench recording`
 
 use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use pmtemp_service::recording::{self, ReadOptions};
+use pmtemp_recording::{self as recording, ReadOptions};
 use pmtemp_tables::recording::Recording;
 
 /// A capture shaped like a bench log: the six required channels plus the seven
