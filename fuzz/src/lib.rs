@@ -129,6 +129,10 @@ pub fn read_option_sets() -> Vec<ReadOptions> {
             sample_period_s: Some(0.5),
             pole_pairs: Some(3),
             salvage: true,
+            // Bad values kept and bad rows skipped: the paths `estimate` and
+            // `--skip-bad-rows` take.
+            allow_bad_values: true,
+            skip_bad_rows: true,
         },
     ]
 }

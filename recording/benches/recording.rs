@@ -2,10 +2,20 @@
 //! 10 kHz capture (36 M rows; the calibration budget for that is 60 s in total).
 //!
 //! `cargo bench -p pmtemp-recording --bench recording`
+//!
+//! Every read is measured twice: wall-clock time (criterion's default) and the bench
+//! thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`, groups `.../thread_cpu`), which leaves
+//! out the time the thread was descheduled: on a shared machine the second is the cost
+//! on one core, the first also holds the neighbours' load. Readers that are compared
+//! read the same bytes in the same run.
 
 use std::hint::black_box;
 
+use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+
+#[path = "baseline/old_csv.rs"]
+mod old_csv;
 use pmtemp_recording::{self as recording, ReadOptions};
 use pmtemp_tables::recording::Recording;
 
@@ -36,40 +46,119 @@ fn capture(rows: usize) -> Recording {
     }
 }
 
-fn bench(c: &mut Criterion) {
+/// CPU time of the calling thread, in nanoseconds.
+fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; the clock id is a constant.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Criterion measurement: CPU time of the benchmark thread.
+struct ThreadCpuTime {
+    // Same units and formatting as wall-clock time.
+    wall: WallTime,
+}
+
+impl Measurement for ThreadCpuTime {
+    type Intermediate = u64;
+    type Value = u64;
+    fn start(&self) -> u64 {
+        thread_cpu_ns()
+    }
+    fn end(&self, start: u64) -> u64 {
+        thread_cpu_ns().saturating_sub(start)
+    }
+    fn add(&self, a: &u64, b: &u64) -> u64 {
+        a + b
+    }
+    fn zero(&self) -> u64 {
+        0
+    }
+    fn to_f64(&self, value: &u64) -> f64 {
+        *value as f64
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        self.wall.formatter()
+    }
+}
+
+fn bench_wall(c: &mut Criterion) {
+    reads(c, "wall");
+    writes(c);
+}
+
+fn bench_cpu(c: &mut Criterion<ThreadCpuTime>) {
+    reads(c, "thread_cpu");
+}
+
+/// Rows of the CSV and the columnar files.
+const CSV_ROWS: usize = 200_000;
+const BINARY_ROWS: usize = 1_000_000;
+
+fn reads<M: Measurement + 'static>(c: &mut Criterion<M>, clock: &str) {
     let dir = tempfile::tempdir().expect("temporary directory");
     let opts = ReadOptions::default();
 
-    let rows = 1_000_000;
-    let rec = capture(rows);
+    let rec = capture(BINARY_ROWS);
     let bin = dir.path().join("capture.pmrec");
     recording::write(&bin, &rec).expect("write binary");
-    let mut g = c.benchmark_group("binary");
-    g.throughput(Throughput::Elements(rows as u64));
+    let mut g = c.benchmark_group(format!("columnar_read/{clock}"));
+    g.throughput(Throughput::Elements(BINARY_ROWS as u64));
     g.sample_size(10);
-    g.bench_function("read_1M_rows_13_columns", |b| {
+    g.bench_function("pmrec_1M_rows_13_columns", |b| {
         b.iter(|| black_box(recording::read(&bin, &opts).expect("read binary")))
-    });
-    g.bench_function("write_1M_rows_13_columns", |b| {
-        b.iter(|| recording::write(&dir.path().join("w.pmrec"), black_box(&rec)).expect("write"))
     });
     g.finish();
 
-    let rows = 200_000;
-    let rec = capture(rows);
+    let rec = capture(CSV_ROWS);
     let csv = dir.path().join("capture.csv");
     recording::write(&csv, &rec).expect("write csv");
-    let mut g = c.benchmark_group("csv");
-    g.throughput(Throughput::Elements(rows as u64));
+    let text = std::fs::read(&csv).expect("read back");
+    // Both readers read the same bytes from memory, so that the file system's cache
+    // does not take part in the ratio.
+    let mut g = c.benchmark_group(format!("csv_read/{clock}"));
+    g.throughput(Throughput::Elements(CSV_ROWS as u64));
     g.sample_size(10);
-    g.bench_function("read_200k_rows_13_columns", |b| {
-        b.iter(|| black_box(recording::read(&csv, &opts).expect("read csv")))
+    g.bench_function("old_reader_200k_rows_13_columns", |b| {
+        b.iter(|| black_box(old_csv::read(&text[..]).expect("old reader")))
     });
-    g.bench_function("write_200k_rows_13_columns", |b| {
+    g.bench_function("csv_crate_200k_rows_13_columns", |b| {
+        b.iter(|| {
+            black_box(pmtemp_recording::csv_io::read_csv(&text[..], &csv, &opts).expect("read csv"))
+        })
+    });
+    g.finish();
+}
+
+fn writes(c: &mut Criterion) {
+    let dir = tempfile::tempdir().expect("temporary directory");
+    let rec = capture(BINARY_ROWS);
+    let mut g = c.benchmark_group("write");
+    g.throughput(Throughput::Elements(BINARY_ROWS as u64));
+    g.sample_size(10);
+    g.bench_function("pmrec_1M_rows_13_columns", |b| {
+        b.iter(|| recording::write(&dir.path().join("w.pmrec"), black_box(&rec)).expect("write"))
+    });
+    g.finish();
+    let rec = capture(CSV_ROWS);
+    let mut g = c.benchmark_group("write");
+    g.throughput(Throughput::Elements(CSV_ROWS as u64));
+    g.sample_size(10);
+    g.bench_function("csv_200k_rows_13_columns", |b| {
         b.iter(|| recording::write(&dir.path().join("w.csv"), black_box(&rec)).expect("write"))
     });
     g.finish();
 }
 
-criterion_group!(benches, bench);
-criterion_main!(benches);
+criterion_group!(wall, bench_wall);
+criterion_group! {
+    name = cpu;
+    config = Criterion::default().with_measurement(ThreadCpuTime { wall: WallTime });
+    targets = bench_cpu
+}
+criterion_main!(wall, cpu);

@@ -11,8 +11,13 @@
 //! is kept as a comment, key ""). Blank lines are skipped. Cells are trimmed. The writer
 //! writes every value so that it reads back bit for bit (NaN as `NaN`), except that all
 //! NaNs read back as the same NaN.
+//!
+//! Rows are split by the `csv` crate and numbers parsed by `fast-float2`: both are
+//! maintained, fuzzed and several times faster than the line splitter and `str::parse`
+//! this reader had before (`cargo bench -p pmtemp-recording --bench recording`, group
+//! `csv_read`, keeps that old reader as the baseline).
 
-use std::io::{BufRead, BufReader, BufWriter, Read, Write};
+use std::io::{BufRead, BufReader, BufWriter, Cursor, Read, Write};
 use std::path::{Path, PathBuf};
 
 use pmtemp_tables::recording::Recording;
@@ -20,22 +25,80 @@ use pmtemp_tables::recording::Recording;
 use crate::error::{Location, RecordingError};
 use crate::schema::{Builder, Checker, Mode, Plan, ReadOptions, validate_for_writing};
 
+/// What the header reader leaves in its buffer, followed by the rest of the input.
+type Rest<R> = std::io::Chain<Cursor<Vec<u8>>, R>;
+
+/// The input of the `csv` reader, noting where each line ends: the `csv` crate's own
+/// line count skips blank lines, and errors must name the line an editor shows.
+struct LineEnds<R> {
+    inner: R,
+    /// Bytes read so far.
+    offset: u64,
+    /// Offsets of the `\n`s read but not yet passed by a record.
+    ends: std::collections::VecDeque<u64>,
+    /// `\n`s before the last record looked up.
+    passed: u64,
+}
+
+impl<R: Read> Read for LineEnds<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        let base = self.offset;
+        self.ends
+            .extend(memchr::memchr_iter(b'\n', &buf[..n]).map(|i| base + i as u64));
+        self.offset += n as u64;
+        Ok(n)
+    }
+}
+
+impl<R> LineEnds<R> {
+    /// 0-based line (counted from the first line after the header) holding `byte`;
+    /// bytes must be asked for in increasing order.
+    fn line_of(&mut self, byte: u64) -> u64 {
+        while self.ends.front().is_some_and(|&e| e < byte) {
+            self.ends.pop_front();
+            self.passed += 1;
+        }
+        self.passed
+    }
+}
+
 /// Reads a CSV recording chunk by chunk.
 ///
-/// Its own line reader rather than a general CSV parser, so that every error can name
-/// the exact file line (blank lines included). Cells may be quoted (`"1.5"`, with `""`
-/// for a quote); a quoted cell cannot span lines.
+/// The metadata lines and the header are read line by line (they are not CSV); the
+/// rows by a `csv` reader positioned after the header, whose record positions give the
+/// file line every error names (blank lines included). Cells may be quoted (`"1.5"`,
+/// with `""` for a quote), also after leading spaces.
 pub struct CsvReader<R: Read> {
     plan: Plan,
-    input: BufReader<R>,
-    /// Lines read so far (the 1-based number of the last line read).
-    line_no: u64,
+    rows: csv::Reader<LineEnds<Rest<R>>>,
+    /// File line of the header: the `csv` reader counts lines from the one after it.
+    header_line: u64,
+    record: csv::ByteRecord,
+    row: Vec<f64>,
     builder: Builder,
     checker: Checker,
-    raw: Vec<u8>,
-    cells: Vec<Cell>,
-    unquoted: Vec<u8>,
+    skip_bad_rows: bool,
+    report: ReadReport,
     done: bool,
+}
+
+/// What a reader skipped ([`ReadOptions::skip_bad_rows`]).
+#[derive(Debug, Default)]
+pub struct ReadReport {
+    /// Rows skipped because they could not be read.
+    pub skipped_rows: u64,
+    /// The first of them, as the error it would have been.
+    pub first_skipped: Option<RecordingError>,
+}
+
+impl ReadReport {
+    fn skip(&mut self, e: RecordingError) {
+        self.skipped_rows += 1;
+        if self.first_skipped.is_none() {
+            self.first_skipped = Some(e);
+        }
+    }
 }
 
 fn parse_metadata_line(text: &str) -> (String, String) {
@@ -45,94 +108,34 @@ fn parse_metadata_line(text: &str) -> (String, String) {
     }
 }
 
-/// A cell of a line: a range of the line itself, or (for a quoted cell, after
-/// unquoting) of the scratch buffer.
-#[derive(Debug, Clone)]
-struct Cell {
-    unquoted: bool,
-    range: std::ops::Range<usize>,
-}
-
-const UNCLOSED_QUOTE: &str = "a quoted cell is not closed on its line (cells cannot span lines)";
-
-fn trim_range(bytes: &[u8], mut a: usize, mut b: usize) -> std::ops::Range<usize> {
-    while a < b && bytes[a].is_ascii_whitespace() {
-        a += 1;
-    }
-    while b > a && bytes[b - 1].is_ascii_whitespace() {
-        b -= 1;
-    }
-    a..b
-}
-
-/// Splits `line` (without its line break) into trimmed cells at commas outside quotes;
-/// quoted cells are unquoted into `scratch`.
-fn split_cells(
-    line: &[u8],
-    cells: &mut Vec<Cell>,
-    scratch: &mut Vec<u8>,
-) -> Result<(), &'static str> {
-    cells.clear();
-    scratch.clear();
-    let mut i = 0;
-    loop {
-        let start = i;
-        while i < line.len() && line[i].is_ascii_whitespace() {
-            i += 1;
+/// A cell without surrounding spaces; a cell that is quoted after leading spaces (which
+/// the `csv` crate keeps literally) unquoted, `""` becoming `"`.
+fn clean_cell(field: &[u8]) -> std::borrow::Cow<'_, [u8]> {
+    let t = field.trim_ascii();
+    match t {
+        [b'"', inner @ .., b'"'] => {
+            let mut out = Vec::with_capacity(inner.len());
+            let mut i = 0;
+            while i < inner.len() {
+                out.push(inner[i]);
+                i += if inner[i] == b'"' && inner.get(i + 1) == Some(&b'"') {
+                    2
+                } else {
+                    1
+                };
+            }
+            let trimmed = out.trim_ascii().to_vec();
+            std::borrow::Cow::Owned(trimmed)
         }
-        if line.get(i) == Some(&b'"') {
-            i += 1;
-            let from = scratch.len();
-            loop {
-                match line.get(i) {
-                    None => return Err(UNCLOSED_QUOTE),
-                    Some(b'"') if line.get(i + 1) == Some(&b'"') => {
-                        scratch.push(b'"');
-                        i += 2;
-                    }
-                    Some(b'"') => {
-                        i += 1;
-                        break;
-                    }
-                    Some(&c) => {
-                        scratch.push(c);
-                        i += 1;
-                    }
-                }
-            }
-            while i < line.len() && line[i].is_ascii_whitespace() {
-                i += 1;
-            }
-            if i < line.len() && line[i] != b',' {
-                return Err("text follows a quoted cell before the next comma");
-            }
-            let to = scratch.len();
-            cells.push(Cell {
-                unquoted: true,
-                range: trim_range(scratch, from, to),
-            });
-        } else {
-            while i < line.len() && line[i] != b',' {
-                i += 1;
-            }
-            cells.push(Cell {
-                unquoted: false,
-                range: trim_range(line, start, i),
-            });
-        }
-        if i >= line.len() {
-            return Ok(());
-        }
-        i += 1; // the comma
+        _ => std::borrow::Cow::Borrowed(t),
     }
 }
 
-fn cell<'a>(line: &'a [u8], scratch: &'a [u8], c: &Cell) -> &'a [u8] {
-    if c.unquoted {
-        &scratch[c.range.clone()]
-    } else {
-        &line[c.range.clone()]
-    }
+fn csv_builder() -> csv::ReaderBuilder {
+    let mut b = csv::ReaderBuilder::new();
+    // Rows are counted and checked here, so that the message names the header's count.
+    b.has_headers(false).flexible(true).buffer_capacity(1 << 16);
+    b
 }
 
 impl<R: Read> CsvReader<R> {
@@ -174,16 +177,20 @@ impl<R: Read> CsvReader<R> {
             }
             break trimmed.to_string();
         };
-        let (mut cells, mut scratch) = (Vec::new(), Vec::new());
-        let line = header_text.as_bytes();
-        split_cells(line, &mut cells, &mut scratch).map_err(|m| RecordingError::Csv {
-            path: path.to_path_buf(),
-            location: Location::Line(line_no),
-            message: m.to_string(),
-        })?;
+        let mut cells = csv::ByteRecord::new();
+        let read_header = csv_builder()
+            .from_reader(header_text.as_bytes())
+            .read_byte_record(&mut cells);
+        if let Err(e) = read_header {
+            return Err(RecordingError::Csv {
+                path: path.to_path_buf(),
+                location: Location::Line(line_no),
+                message: format!("the header cannot be split into cells: {e}"),
+            });
+        }
         let header: Vec<String> = cells
             .iter()
-            .map(|r| String::from_utf8_lossy(cell(line, &scratch, r)).into_owned())
+            .map(|c| String::from_utf8_lossy(&clean_cell(c)).into_owned())
             .collect();
         if header.len() == 1 {
             for sep in [';', '\t'] {
@@ -200,15 +207,24 @@ impl<R: Read> CsvReader<R> {
         }
         let plan = Plan::resolve(path, &header, &metadata, opts, Mode::Read)?;
         let builder = Builder::new(&plan);
+        // The bytes the line reader has buffered beyond the header come first.
+        let buffered = input.buffer().to_vec();
+        let rest = Cursor::new(buffered).chain(input.into_inner());
         Ok(CsvReader {
+            row: vec![0.0; plan.columns.len()],
             plan,
-            input,
-            line_no,
+            rows: csv_builder().from_reader(LineEnds {
+                inner: rest,
+                offset: 0,
+                ends: Default::default(),
+                passed: 0,
+            }),
+            header_line: line_no,
+            record: csv::ByteRecord::new(),
             builder,
             checker: Checker::default(),
-            raw,
-            cells,
-            unquoted: scratch,
+            skip_bad_rows: opts.skip_bad_rows,
+            report: ReadReport::default(),
             done: false,
         })
     }
@@ -222,83 +238,122 @@ impl<R: Read> CsvReader<R> {
         self.plan.output_names()
     }
 
+    /// Rows skipped so far ([`ReadOptions::skip_bad_rows`]).
+    pub fn report(&self) -> &ReadReport {
+        &self.report
+    }
+
+    /// Parses the current record into `self.row` and checks it.
+    fn parse_row(&mut self, line_no: u64) -> Result<(), RecordingError> {
+        let plan = &self.plan;
+        let path = &plan.path;
+        let location = || Location::Line(line_no);
+        let n_cols = plan.columns.len();
+        if self.record.len() != n_cols {
+            let first = self.record.get(0).unwrap_or_default().trim_ascii_start();
+            if first.starts_with(b"#") {
+                return Err(RecordingError::Csv {
+                    path: path.clone(),
+                    location: location(),
+                    message:
+                        "`#` lines are allowed only before the header; move it up or delete it"
+                            .into(),
+                });
+            }
+            return Err(RecordingError::FieldCount {
+                path: path.clone(),
+                location: location(),
+                line_fields: self.record.len(),
+                header_fields: n_cols,
+            });
+        }
+        for (i, (field, dst)) in self.record.iter().zip(self.row.iter_mut()).enumerate() {
+            let col = &plan.columns[i];
+            let mut text = field.trim_ascii();
+            let unquoted;
+            if text.first() == Some(&b'"') {
+                unquoted = clean_cell(text);
+                text = &unquoted;
+            }
+            *dst = if text.is_empty() {
+                if col.required && !(plan.allow_bad_values && plan.time_column != Some(i)) {
+                    return Err(RecordingError::MissingValue {
+                        path: path.clone(),
+                        location: location(),
+                        column: col.label(),
+                        what: "empty cell",
+                    });
+                }
+                // Loggers leave cells empty when a channel drops out; kept as NaN so
+                // that the later stages see (and report) the gap.
+                f64::NAN
+            } else {
+                match fast_float2::parse::<f64, _>(text) {
+                    Ok(v) => v * col.factor,
+                    Err(_) => {
+                        return Err(RecordingError::BadNumber {
+                            path: path.clone(),
+                            location: location(),
+                            column: col.label(),
+                            text: String::from_utf8_lossy(text).into_owned(),
+                        });
+                    }
+                }
+            };
+        }
+        self.checker.check_row(plan, &self.row, location)
+    }
+
     /// Reads up to `max_rows` rows; `None` at the end of the file.
     pub fn next_chunk(&mut self, max_rows: usize) -> Result<Option<Recording>, RecordingError> {
         if self.done {
             return Ok(None);
         }
-        let plan = &self.plan;
-        let path = &plan.path;
-        let n_cols = plan.columns.len();
         while self.builder.rows() < max_rows {
-            self.raw.clear();
-            let n = self
-                .input
-                .read_until(b'\n', &mut self.raw)
-                .map_err(|e| RecordingError::io(path, "cannot read", e))?;
-            if n == 0 {
-                self.done = true;
-                break;
-            }
-            self.line_no += 1;
-            let line_no = self.line_no;
-            let location = || Location::Line(line_no);
-            let mut line = &self.raw[..];
-            while let [rest @ .., b'\n' | b'\r'] = line {
-                line = rest;
-            }
-            if line.iter().all(u8::is_ascii_whitespace) {
+            let line_no = match self.rows.read_byte_record(&mut self.record) {
+                Ok(false) => {
+                    self.done = true;
+                    break;
+                }
+                // The line of the record's last byte (its line break): where a record
+                // starts, the `csv` crate counts the blank lines before it in.
+                Ok(true) => {
+                    let end = self.rows.position().byte();
+                    self.header_line + 1 + self.rows.get_mut().line_of(end.saturating_sub(1))
+                }
+                Err(e) => {
+                    let end = self.rows.position().byte();
+                    let line_no =
+                        self.header_line + 1 + self.rows.get_mut().line_of(end.saturating_sub(1));
+                    let e = match e.into_kind() {
+                        csv::ErrorKind::Io(e) => {
+                            return Err(RecordingError::io(&self.plan.path, "cannot read", e));
+                        }
+                        other => RecordingError::Csv {
+                            path: self.plan.path.clone(),
+                            location: Location::Line(line_no),
+                            message: format!("the row cannot be split into cells: {other:?}"),
+                        },
+                    };
+                    if self.skip_bad_rows {
+                        self.report.skip(e);
+                        continue;
+                    }
+                    return Err(e);
+                }
+            };
+            // A line of spaces is a blank line.
+            if self.record.len() == 1 && self.record[0].trim_ascii().is_empty() {
                 continue;
             }
-            split_cells(line, &mut self.cells, &mut self.unquoted).map_err(|m| {
-                RecordingError::Csv {
-                    path: path.clone(),
-                    location: location(),
-                    message: m.to_string(),
-                }
-            })?;
-            if self.cells.len() != n_cols {
-                if line.trim_ascii_start().starts_with(b"#") {
-                    return Err(RecordingError::Csv {
-                        path: path.clone(),
-                        location: location(),
-                        message:
-                            "`#` lines are allowed only before the header; move it up or delete it"
-                                .into(),
-                    });
-                }
-                return Err(RecordingError::FieldCount {
-                    path: path.clone(),
-                    location: location(),
-                    line_fields: self.cells.len(),
-                    header_fields: n_cols,
-                });
-            }
-            for (i, r) in self.cells.iter().enumerate() {
-                let text = cell(line, &self.unquoted, r);
-                let col = &plan.columns[i];
-                let v = if text.is_empty() {
-                    if col.required {
-                        return Err(RecordingError::MissingValue {
-                            path: path.clone(),
-                            location: location(),
-                            column: col.label(),
-                            what: "empty cell",
-                        });
+            match self.parse_row(line_no) {
+                Ok(()) => {
+                    for (dst, &v) in self.builder.values.iter_mut().zip(&self.row) {
+                        dst.push(v);
                     }
-                    // Loggers leave cells empty when a channel drops out; kept as NaN so
-                    // that the later stages see (and report) the gap.
-                    f64::NAN
-                } else {
-                    parse_f64(text).ok_or_else(|| RecordingError::BadNumber {
-                        path: path.clone(),
-                        location: location(),
-                        column: col.label(),
-                        text: String::from_utf8_lossy(text).into_owned(),
-                    })? * col.factor
-                };
-                self.checker.check(plan, i, v, location)?;
-                self.builder.values[i].push(v);
+                }
+                Err(e) if self.skip_bad_rows => self.report.skip(e),
+                Err(e) => return Err(e),
             }
         }
         if self.done && self.builder.rows() == 0 {
@@ -308,22 +363,28 @@ impl<R: Read> CsvReader<R> {
     }
 }
 
-fn parse_f64(cell: &[u8]) -> Option<f64> {
-    std::str::from_utf8(cell).ok()?.parse().ok()
-}
-
 /// Reads a whole CSV recording.
 pub fn read_csv<R: Read>(
     input: R,
     path: &Path,
     opts: &ReadOptions,
 ) -> Result<Recording, RecordingError> {
+    read_csv_counting(input, path, opts).map(|(r, _)| r)
+}
+
+/// Reads a whole CSV recording and says what was skipped.
+pub fn read_csv_counting<R: Read>(
+    input: R,
+    path: &Path,
+    opts: &ReadOptions,
+) -> Result<(Recording, ReadReport), RecordingError> {
     let mut reader = CsvReader::new(input, path, opts)?;
-    Ok(match reader.next_chunk(usize::MAX)? {
+    let rec = match reader.next_chunk(usize::MAX)? {
         Some(r) => r,
         // A header without rows is a valid, empty recording.
         None => reader.builder.take(&reader.plan),
-    })
+    };
+    Ok((rec, reader.report))
 }
 
 /// Writes a CSV recording row by row (for loggers and for converting long captures).

@@ -66,7 +66,7 @@ use std::io::BufReader;
 use std::path::{Path, PathBuf};
 
 pub use binary::{BinaryReader, BinaryWriter, DEFAULT_BLOCK_ROWS};
-pub use csv_io::{CsvReader, CsvWriter};
+pub use csv_io::{CsvReader, CsvWriter, ReadReport};
 pub use error::{Location, RecordingError};
 use pmtemp_tables::recording::Recording;
 pub use schema::{ColumnMap, ColumnMapping, POLE_PAIRS_KEY, ReadOptions};
@@ -100,12 +100,21 @@ impl Format {
 
 /// Reads a whole recording file (format by extension).
 pub fn read(path: &Path, opts: &ReadOptions) -> Result<Recording, RecordingError> {
+    read_counting(path, opts).map(|(r, _)| r)
+}
+
+/// Reads a whole recording file (format by extension) and says which rows were skipped
+/// ([`ReadOptions::skip_bad_rows`]).
+pub fn read_counting(
+    path: &Path,
+    opts: &ReadOptions,
+) -> Result<(Recording, ReadReport), RecordingError> {
     match Format::from_path(path)? {
         Format::Csv => {
             let file = File::open(path).map_err(|e| RecordingError::io(path, "cannot open", e))?;
-            csv_io::read_csv(file, path, opts)
+            csv_io::read_csv_counting(file, path, opts)
         }
-        Format::Binary => binary::read_binary_file(path, opts),
+        Format::Binary => Ok((binary::read_binary_file(path, opts)?, ReadReport::default())),
     }
 }
 
@@ -174,6 +183,14 @@ impl RecordingReader {
         match &self.inner {
             ReaderInner::Csv(_) => None,
             ReaderInner::Binary(r) => r.salvaged(),
+        }
+    }
+
+    /// Rows skipped so far ([`ReadOptions::skip_bad_rows`]; text formats only).
+    pub fn report(&self) -> Option<&ReadReport> {
+        match &self.inner {
+            ReaderInner::Csv(r) => Some(r.report()),
+            ReaderInner::Binary(_) => None,
         }
     }
 

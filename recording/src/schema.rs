@@ -105,6 +105,16 @@ pub struct ReadOptions {
     /// Binary only: on a truncated file or a corrupted block, return the intact rows
     /// before it (with a warning) instead of failing.
     pub salvage: bool,
+    /// Keep rows whose required channels (other than `t_s`) hold NaN, an empty cell or
+    /// an infinite value, as NaN / ±inf, instead of failing: the estimator flags such a
+    /// sample `BAD_INPUT` as the daemon does live, and calibration drops it from its
+    /// segment. `t_s` must still be finite and increasing: a row without a time is not
+    /// a sample.
+    pub allow_bad_values: bool,
+    /// Text formats: skip rows that cannot be read at all (wrong number of cells, text
+    /// in a number column, `t_s` missing or not increasing) and count them
+    /// ([`crate::ReadReport`]) instead of stopping at the first.
+    pub skip_bad_rows: bool,
 }
 
 /// What a column is read as.
@@ -191,6 +201,8 @@ pub(crate) struct Plan {
     /// `Some(p)` when `speed_rpm` is converted with `p` pole pairs.
     pub pole_pairs: Option<u32>,
     pub sample_period_s: Option<f64>,
+    /// [`ReadOptions::allow_bad_values`].
+    pub allow_bad_values: bool,
     /// Metadata handed to every recording read with this plan.
     pub metadata: Vec<(String, String)>,
 }
@@ -379,6 +391,7 @@ impl Plan {
             time_column,
             pole_pairs,
             sample_period_s,
+            allow_bad_values: opts.allow_bad_values && mode == Mode::Read,
             metadata: out_metadata,
         })
     }
@@ -424,7 +437,8 @@ impl Checker {
         location: impl FnOnce() -> Location,
     ) -> Result<(), RecordingError> {
         let c = &plan.columns[col];
-        if c.required && !v.is_finite() {
+        let strict = !plan.allow_bad_values || plan.time_column == Some(col);
+        if c.required && strict && !v.is_finite() {
             return Err(RecordingError::MissingValue {
                 path: plan.path.clone(),
                 location: location(),
@@ -444,6 +458,24 @@ impl Checker {
                 });
             }
             self.last_t_s = Some(v);
+        }
+        Ok(())
+    }
+
+    /// Checks one row (values in plan column order); the time continuity advances only
+    /// if the whole row passes, so that a skipped row leaves no trace.
+    pub fn check_row(
+        &mut self,
+        plan: &Plan,
+        row: &[f64],
+        location: impl Fn() -> Location,
+    ) -> Result<(), RecordingError> {
+        let before = self.last_t_s;
+        for (col, &v) in row.iter().enumerate() {
+            if let Err(e) = self.check(plan, col, v, &location) {
+                self.last_t_s = before;
+                return Err(e);
+            }
         }
         Ok(())
     }

@@ -64,6 +64,10 @@ fn option_sets() -> Vec<ReadOptions> {
             sample_period_s: Some(0.5),
             pole_pairs: Some(3),
             salvage: true,
+            // Bad values kept and bad rows skipped: the paths `estimate` and
+            // `--skip-bad-rows` take.
+            allow_bad_values: true,
+            skip_bad_rows: true,
         },
     ]
 }

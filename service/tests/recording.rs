@@ -364,6 +364,7 @@ fn paderborn_style_file_reads_with_a_column_mapping() {
         pole_pairs: Some(4),
         sample_period_s: Some(0.5),
         salvage: false,
+        ..ReadOptions::default()
     };
     let r = recording::read(&path, &opts).unwrap();
     assert_eq!(r.len(), 6);
@@ -1000,7 +1001,8 @@ fn quoted_cells_are_unquoted_and_may_hold_commas() {
     )
     .unwrap_err();
     assert!(
-        e.to_string().contains("line 2: text follows a quoted cell"),
+        e.to_string()
+            .contains("line 2, column `t_s`: `0x` is not a number"),
         "{e}"
     );
 }

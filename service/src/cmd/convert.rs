@@ -40,6 +40,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         pole_pairs: args.pole_pairs,
         sample_period_s: args.sample_period_s,
         salvage: args.salvage,
+        ..ReadOptions::default()
     };
     let started = Instant::now();
     let mut reader = RecordingReader::open(&args.input, &opts)?;
