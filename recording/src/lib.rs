@@ -317,3 +317,67 @@ impl RecordingWriter {
         }
     }
 }
+
+/// Whether row `i` of `rec` has a finite value in every channel the estimator needs
+/// (currents, voltage references, speed); `t_s` is finite by construction.
+fn row_usable(rec: &Recording, i: usize) -> bool {
+    [
+        &rec.id_a,
+        &rec.iq_a,
+        &rec.vd_ref_v,
+        &rec.vq_ref_v,
+        &rec.omega_e_rad_s,
+    ]
+    .iter()
+    .all(|c| c.get(i).is_some_and(|v| v.is_finite()))
+}
+
+/// Rows of `rec` with NaN or an infinite value in a required channel (what
+/// [`ReadOptions::allow_bad_values`] lets through).
+pub fn bad_value_rows(rec: &Recording) -> usize {
+    (0..rec.len()).filter(|&i| !row_usable(rec, i)).count()
+}
+
+/// Removes the rows [`bad_value_rows`] counts, from every channel, and returns how many.
+/// For calibration and diagnosis: a sample without a usable value leaves its steady
+/// segment one row shorter (the step in `t_s` it leaves is far below the segment
+/// detector's gap), instead of making the segment's averages NaN.
+pub fn drop_bad_value_rows(rec: &mut Recording) -> usize {
+    let keep: Vec<bool> = (0..rec.len()).map(|i| row_usable(rec, i)).collect();
+    let dropped = keep.iter().filter(|k| !**k).count();
+    if dropped == 0 {
+        return 0;
+    }
+    let retain = |v: &mut Vec<f64>| {
+        let mut k = keep.iter();
+        v.retain(|_| *k.next().unwrap_or(&true));
+    };
+    for v in [
+        &mut rec.t_s,
+        &mut rec.id_a,
+        &mut rec.iq_a,
+        &mut rec.vd_ref_v,
+        &mut rec.vq_ref_v,
+        &mut rec.omega_e_rad_s,
+    ] {
+        retain(v);
+    }
+    for v in [
+        &mut rec.id_ref_a,
+        &mut rec.iq_ref_a,
+        &mut rec.theta_e_rad,
+        &mut rec.vdc_v,
+        &mut rec.t_magnet_c,
+        &mut rec.t_winding_c,
+        &mut rec.t_coolant_c,
+    ]
+    .into_iter()
+    .flatten()
+    {
+        retain(v);
+    }
+    for a in &mut rec.aux {
+        retain(&mut a.values);
+    }
+    dropped
+}

@@ -14,7 +14,7 @@ use pmtemp_tables::calibration::segments::SegmentDetector;
 use pmtemp_tables::calibration::{self, Calibration, RecordingSegments};
 use pmtemp_tables::recording::names;
 
-use super::common_input::{self, InputArgs, StepBars};
+use super::common_input::{self, InputArgs, InputCounts, StepBars};
 use crate::report;
 use pmtemp_recording::{ReadOptions, RecordingReader};
 
@@ -89,6 +89,7 @@ pub fn detect_file(
     opts: &ReadOptions,
     motor: &MotorFile,
     quiet: bool,
+    counts: &mut InputCounts,
 ) -> anyhow::Result<RecordingSegments> {
     let mut reader = RecordingReader::open(path, opts)?;
     let columns = reader.channel_names();
@@ -99,7 +100,13 @@ pub fn detect_file(
     }
     let pb = bar(quiet, format!("steady segments in {}", path.display()));
     let mut detector: Option<SegmentDetector> = None;
-    while let Some(chunk) = reader.next_chunk(CHUNK_ROWS)? {
+    while let Some(mut chunk) = reader.next_chunk(CHUNK_ROWS)? {
+        pb.inc(chunk.len() as u64);
+        // A sample without usable values leaves its segment one row shorter.
+        counts.bad_value_rows += pmtemp_recording::drop_bad_value_rows(&mut chunk);
+        if chunk.is_empty() {
+            continue;
+        }
         if detector.is_none() {
             let dt = median_interval_s(&chunk.t_s);
             let steady = &motor.calibration.steady;
@@ -116,8 +123,8 @@ pub fn detect_file(
             SegmentDetector::new(&chunk, motor.calibration.steady, motor.pole_pairs)
         });
         d.push(&chunk);
-        pb.inc(chunk.len() as u64);
     }
+    counts.add_report(reader.report());
     pb.finish_and_clear();
     let Some(d) = detector else {
         bail!("{}: the recording has no rows", path.display());
@@ -146,8 +153,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let opts = args.input.read_options(motor.pole_pairs)?;
     let mut segments = Vec::new();
     let mut rows = 0usize;
+    let mut counts = InputCounts::default();
     for path in &args.data {
-        let s = detect_file(path, &opts, &motor, args.quiet)?;
+        let s = detect_file(path, &opts, &motor, args.quiet, &mut counts)?;
         rows += s.report.rows;
         segments.push(s);
     }
@@ -155,7 +163,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut bars = StepBars::new(args.quiet);
     let mut cal = calibration::calibrate(&motor, &segments, &mut bars)?;
     if !args.thermal_data.is_empty() {
-        let thermal = identify_thermal(&args.thermal_data, &opts)?;
+        let thermal = identify_thermal(&args.thermal_data, &opts, &mut counts)?;
         if !args.json {
             print_thermal(&thermal);
         }
@@ -169,7 +177,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut holdouts = Vec::new();
     if args.report.is_some() {
         for path in &args.holdout {
-            let rec = pmtemp_recording::read(path, &opts)?;
+            let rec = common_input::read_for_fitting(path, &opts, &mut counts)?;
             holdouts.push(report::HoldoutRun::evaluate(
                 &path.display().to_string(),
                 rec,
@@ -181,10 +189,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         eprintln!("note: --holdout recordings are only used by the report; add --report DIR");
     }
     if args.json {
-        let summary = report::summary_json(&cal, &holdouts, rows, total_s);
+        let mut summary = report::summary_json(&cal, &holdouts, rows, total_s);
+        if let Some(o) = summary.as_object_mut() {
+            o.insert("input_rows".into(), serde_json::to_value(&counts)?);
+        }
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
         print!("{}", report::summary_text(&cal));
+        print!("{}", counts.text("dropped from their segments"));
         println!(
             "calibrated from {rows} rows in {total_s:.1} s ({:.0} rows/s in detection); wrote {}",
             rows as f64 / detect_s.max(1e-9),
@@ -205,10 +217,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 pub fn identify_thermal(
     paths: &[PathBuf],
     opts: &ReadOptions,
+    counts: &mut InputCounts,
 ) -> anyhow::Result<pmtemp_tables::thermal::ThermalModel> {
     let mut recordings = Vec::new();
     for path in paths {
-        recordings.push(pmtemp_recording::read(path, opts)?);
+        recordings.push(common_input::read_for_fitting(path, opts, counts)?);
     }
     let refs: Vec<_> = recordings.iter().collect();
     pmtemp_tables::thermal::identify(&refs, &Default::default()).with_context(|| {
@@ -249,7 +262,13 @@ pub fn calibrate_files(
 ) -> anyhow::Result<Calibration> {
     let mut segments = Vec::new();
     for path in data {
-        segments.push(detect_file(path, opts, motor, true)?);
+        segments.push(detect_file(
+            path,
+            opts,
+            motor,
+            true,
+            &mut InputCounts::default(),
+        )?);
     }
     Ok(calibration::calibrate(
         motor,

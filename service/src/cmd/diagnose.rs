@@ -29,7 +29,7 @@ use pmtemp_tables::{CalibratedModel, CreationInfo, Estimator};
 use super::common_input::{self, InputArgs, StepBars};
 use super::estimate::{self, EstimatorSetup};
 use crate::report::plots;
-use pmtemp_recording::{self as rec_io, ReadOptions};
+use pmtemp_recording::ReadOptions;
 
 #[derive(Debug, clap::Args)]
 #[command(arg_required_else_help = true)]
@@ -165,8 +165,9 @@ fn holdout_run(
     setup: &EstimatorSetup,
     path: &Path,
     opts: &ReadOptions,
+    counts: &mut common_input::InputCounts,
 ) -> anyhow::Result<HoldoutResult> {
-    let rec = rec_io::read(path, opts)?;
+    let rec = common_input::read_for_fitting(path, opts, counts)?;
     if rec.t_magnet_c.is_none() {
         bail!(
             "{}: no `t_magnet_c`: a --holdout recording needs the thermocouple to be scored",
@@ -215,8 +216,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .input
         .read_options(model.parameters.sets[3][0].pole_pairs)?;
     let mut recs = Vec::new();
+    let mut counts = common_input::InputCounts::default();
     for path in &args.data {
-        let rec = rec_io::read(path, &opts)?;
+        let rec = common_input::read_for_fitting(path, &opts, &mut counts)?;
         if rec.is_empty() {
             bail!("{}: the recording has no rows", path.display());
         }
@@ -264,16 +266,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
     let mut holdouts = Vec::new();
     for path in &args.holdout {
-        holdouts.push(holdout_run(&model, &d.model, &setup, path, &opts)?);
+        holdouts.push(holdout_run(
+            &model,
+            &d.model,
+            &setup,
+            path,
+            &opts,
+            &mut counts,
+        )?);
     }
 
     if args.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&summary_json(&d, &holdouts, &args))?
-        );
+        let mut summary = summary_json(&d, &holdouts, &args);
+        if let Some(o) = summary.as_object_mut() {
+            o.insert("input_rows".into(), serde_json::to_value(&counts)?);
+        }
+        println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
         print!("{}", summary_text(&d, &holdouts));
+        print!("{}", counts.text("dropped from their segments"));
         println!("wrote {}", args.out.display());
     }
     if let Some(dir) = &args.report {

@@ -481,7 +481,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .pole_pairs
         .unwrap_or(model.parameters.sets[3][0].pole_pairs);
     let opts = args.input.read_options(pole_pairs)?;
-    let rec = rec_io::read(&args.data, &opts)?;
+    let (rec, report) = rec_io::read_counting(&args.data, &opts)?;
+    let mut counts = super::common_input::InputCounts {
+        bad_value_rows: rec_io::bad_value_rows(&rec),
+        ..Default::default()
+    };
+    counts.add_report(Some(&report));
     if rec.is_empty() {
         bail!("{}: the recording has no rows", args.data.display());
     }
@@ -493,6 +498,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         model.parameters.region_boundary_a,
     )?;
     write_estimates(&args.out, &rec, &run.estimates, model.tables.len())?;
+    let bad_input_samples = run
+        .estimates
+        .iter()
+        .filter(|e| e.flags & pmtemp_shared::flags::BAD_INPUT != 0)
+        .count();
+    let input_rows = serde_json::json!({
+        "bad_value_rows": counts.bad_value_rows,
+        "skipped_rows": counts.skipped_rows,
+        "first_skipped": counts.first_skipped,
+        "bad_input_samples": bad_input_samples,
+    });
     match (&run.stats, args.json) {
         (Some(stats), true) => {
             let summary = serde_json::json!({
@@ -503,6 +519,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 "steady_segments": run.segments.segments.len(),
                 "stats": stats,
                 "continuous": run.continuous,
+                "input_rows": input_rows,
             });
             println!("{}", serde_json::to_string_pretty(&summary)?);
         }
@@ -512,6 +529,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 "rows": rec.len(),
                 "stats": null,
                 "continuous": run.continuous,
+                "input_rows": input_rows,
                 "note": "no t_magnet_c in the recording: nothing to compare with",
             });
             println!("{}", serde_json::to_string_pretty(&summary)?);
@@ -526,6 +544,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             );
             print!("{}", stats_text(stats));
             print!("{}", continuous_text(&run.continuous));
+            print!("{}", input_text(&counts, bad_input_samples));
         }
         (None, false) => {
             println!(
@@ -534,9 +553,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 args.out.display()
             );
             print!("{}", continuous_text(&run.continuous));
+            print!("{}", input_text(&counts, bad_input_samples));
         }
     }
     Ok(())
+}
+
+/// What happened to rows that were not ordinary samples.
+fn input_text(counts: &super::common_input::InputCounts, bad_input_samples: usize) -> String {
+    let mut s = counts.text("each is an output row flagged BAD_INPUT");
+    if bad_input_samples > 0 {
+        s.push_str(&format!(
+            "{bad_input_samples} output rows flagged BAD_INPUT (bad values, or values outside the estimator's plausible range)\n"
+        ));
+    }
+    s
 }
 
 /// Error statistics as an aligned text table.
