@@ -50,7 +50,7 @@ pub enum RecordingError {
     },
 
     #[error(
-        "{}: unknown recording format (extension `{extension}`); use .csv for the text interchange format or .pmrec for the binary capture format",
+        "{}: unknown recording format (extension `{extension}`); use .csv (text), .parquet, .mf4 (ASAM MDF4, read only) or .pmrec (pmtemp's binary capture format)",
         path.display()
     )]
     UnknownFormat { path: PathBuf, extension: String },

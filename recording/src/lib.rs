@@ -51,6 +51,16 @@
 //! * temperatures in kelvin need an offset, which a factor cannot give: convert them
 //!   before reading.
 //!
+//! # Parquet
+//!
+//! See [`parquet_io`]: a column per channel by the same names, metadata as the file's
+//! key-value metadata.
+//!
+//! # MDF4
+//!
+//! See [`mdf_io`] (read only): channels by name from any channel group, the master
+//! channel as `t_s`, slower groups held onto the rows of the current/voltage group.
+//!
 //! # The binary format
 //!
 //! See [`binary`]: column-chunked blocks of 65 536 rows with a CRC each, so that long
@@ -59,6 +69,8 @@
 pub mod binary;
 pub mod csv_io;
 pub mod error;
+pub mod mdf_io;
+pub mod parquet_io;
 pub mod schema;
 
 use std::fs::File;
@@ -68,6 +80,7 @@ use std::path::{Path, PathBuf};
 pub use binary::{BinaryReader, BinaryWriter, DEFAULT_BLOCK_ROWS};
 pub use csv_io::{CsvReader, CsvWriter, ReadReport};
 pub use error::{Location, RecordingError};
+pub use parquet_io::{ParquetReader, ParquetWriter};
 use pmtemp_tables::recording::Recording;
 pub use schema::{ColumnMap, ColumnMapping, POLE_PAIRS_KEY, ReadOptions};
 
@@ -76,10 +89,15 @@ pub use schema::{ColumnMap, ColumnMapping, POLE_PAIRS_KEY, ReadOptions};
 pub enum Format {
     Csv,
     Binary,
+    Parquet,
+    /// ASAM MDF4, read only.
+    Mdf4,
 }
 
 impl Format {
+    pub const MDF4_EXTENSION: &'static str = "mf4";
     pub const BINARY_EXTENSION: &'static str = "pmrec";
+    pub const PARQUET_EXTENSION: &'static str = "parquet";
 
     pub fn from_path(path: &Path) -> Result<Format, RecordingError> {
         let ext = path
@@ -90,6 +108,8 @@ impl Format {
         match ext.as_str() {
             "csv" => Ok(Format::Csv),
             Self::BINARY_EXTENSION => Ok(Format::Binary),
+            Self::PARQUET_EXTENSION => Ok(Format::Parquet),
+            Self::MDF4_EXTENSION => Ok(Format::Mdf4),
             _ => Err(RecordingError::UnknownFormat {
                 path: path.to_path_buf(),
                 extension: ext,
@@ -115,6 +135,11 @@ pub fn read_counting(
             csv_io::read_csv_counting(file, path, opts)
         }
         Format::Binary => Ok((binary::read_binary_file(path, opts)?, ReadReport::default())),
+        Format::Parquet => Ok((
+            parquet_io::read_parquet_file(path, opts)?,
+            ReadReport::default(),
+        )),
+        Format::Mdf4 => Ok((mdf_io::read_mdf_file(path, opts)?, ReadReport::default())),
     }
 }
 
@@ -139,6 +164,42 @@ pub fn write(path: &Path, rec: &Recording) -> Result<(), RecordingError> {
 enum ReaderInner {
     Csv(CsvReader<File>),
     Binary(BinaryReader<BufReader<File>>),
+    Parquet(Box<ParquetReader>),
+    /// A format read whole (MDF4), handed out in chunks.
+    Whole {
+        rec: Recording,
+        next_row: usize,
+    },
+}
+
+/// Rows `range` of `rec`, with its metadata.
+fn slice_rows(rec: &Recording, range: std::ops::Range<usize>) -> Recording {
+    let s = |v: &Vec<f64>| v[range.clone()].to_vec();
+    let o = |v: &Option<Vec<f64>>| v.as_ref().map(s);
+    Recording {
+        metadata: rec.metadata.clone(),
+        t_s: s(&rec.t_s),
+        id_a: s(&rec.id_a),
+        iq_a: s(&rec.iq_a),
+        vd_ref_v: s(&rec.vd_ref_v),
+        vq_ref_v: s(&rec.vq_ref_v),
+        omega_e_rad_s: s(&rec.omega_e_rad_s),
+        id_ref_a: o(&rec.id_ref_a),
+        iq_ref_a: o(&rec.iq_ref_a),
+        theta_e_rad: o(&rec.theta_e_rad),
+        vdc_v: o(&rec.vdc_v),
+        t_magnet_c: o(&rec.t_magnet_c),
+        t_winding_c: o(&rec.t_winding_c),
+        t_coolant_c: o(&rec.t_coolant_c),
+        aux: rec
+            .aux
+            .iter()
+            .map(|a| pmtemp_tables::recording::AuxChannel {
+                name: a.name.clone(),
+                values: s(&a.values),
+            })
+            .collect(),
+    }
 }
 
 /// Reads a recording file chunk by chunk, so that long captures need not fit in memory.
@@ -153,6 +214,13 @@ impl RecordingReader {
         let file = File::open(path).map_err(|e| RecordingError::io(path, "cannot open", e))?;
         let inner = match format {
             Format::Csv => ReaderInner::Csv(CsvReader::new(file, path, opts)?),
+            Format::Parquet => {
+                ReaderInner::Parquet(Box::new(ParquetReader::new(file, path, opts)?))
+            }
+            Format::Mdf4 => ReaderInner::Whole {
+                rec: mdf_io::read_mdf_file(path, opts)?,
+                next_row: 0,
+            },
             Format::Binary => ReaderInner::Binary(BinaryReader::new(
                 BufReader::with_capacity(1 << 20, file),
                 path,
@@ -166,6 +234,8 @@ impl RecordingReader {
         match &self.inner {
             ReaderInner::Csv(r) => r.metadata(),
             ReaderInner::Binary(r) => r.metadata(),
+            ReaderInner::Parquet(r) => r.metadata(),
+            ReaderInner::Whole { rec, .. } => &rec.metadata,
         }
     }
 
@@ -174,6 +244,12 @@ impl RecordingReader {
         match &self.inner {
             ReaderInner::Csv(r) => r.channel_names(),
             ReaderInner::Binary(r) => r.channel_names(),
+            ReaderInner::Parquet(r) => r.channel_names(),
+            ReaderInner::Whole { rec, .. } => rec
+                .channels()
+                .into_iter()
+                .map(|(n, _)| n.to_string())
+                .collect(),
         }
     }
 
@@ -181,7 +257,7 @@ impl RecordingReader {
     /// stopped at, once [`RecordingReader::next_chunk`] has returned `None`.
     pub fn salvaged(&self) -> Option<&RecordingError> {
         match &self.inner {
-            ReaderInner::Csv(_) => None,
+            ReaderInner::Csv(_) | ReaderInner::Parquet(_) | ReaderInner::Whole { .. } => None,
             ReaderInner::Binary(r) => r.salvaged(),
         }
     }
@@ -190,7 +266,7 @@ impl RecordingReader {
     pub fn report(&self) -> Option<&ReadReport> {
         match &self.inner {
             ReaderInner::Csv(r) => Some(r.report()),
-            ReaderInner::Binary(_) => None,
+            _ => None,
         }
     }
 
@@ -201,6 +277,16 @@ impl RecordingReader {
         match &mut self.inner {
             ReaderInner::Csv(r) => r.next_chunk(rows),
             ReaderInner::Binary(r) => r.next_chunk(rows),
+            ReaderInner::Parquet(r) => r.next_chunk(rows),
+            ReaderInner::Whole { rec, next_row } => {
+                if *next_row >= rec.len() {
+                    return Ok(None);
+                }
+                let end = next_row.saturating_add(rows.max(1)).min(rec.len());
+                let chunk = slice_rows(rec, *next_row..end);
+                *next_row = end;
+                Ok(Some(chunk))
+            }
         }
     }
 }
@@ -208,6 +294,7 @@ impl RecordingReader {
 enum WriterInner {
     Csv(CsvWriter<File>),
     Binary(BinaryWriter<File>),
+    Parquet(Box<ParquetWriter>),
 }
 
 /// Writes a recording file row by row or chunk by chunk (format by extension).
@@ -261,6 +348,13 @@ impl RecordingWriter {
             Format::Csv => CsvWriter::new(file, path, metadata, columns).map(WriterInner::Csv),
             Format::Binary => BinaryWriter::new(file, path, metadata, columns, DEFAULT_BLOCK_ROWS)
                 .map(WriterInner::Binary),
+            Format::Parquet => ParquetWriter::new(file, path, metadata, columns)
+                .map(|w| WriterInner::Parquet(Box::new(w))),
+            Format::Mdf4 => Err(RecordingError::InvalidRecording {
+                path: path.to_path_buf(),
+                message: "pmtemp reads MDF4 but does not write it; write .parquet, .csv or .pmrec"
+                    .into(),
+            }),
         };
         match made {
             Ok(inner) => Ok(RecordingWriter {
@@ -280,6 +374,7 @@ impl RecordingWriter {
         match &mut self.inner {
             WriterInner::Csv(w) => w.write_row(values),
             WriterInner::Binary(w) => w.write_row(values),
+            WriterInner::Parquet(w) => w.write_row(values),
         }
     }
 
@@ -288,6 +383,7 @@ impl RecordingWriter {
         match &mut self.inner {
             WriterInner::Csv(w) => w.write_recording(rec),
             WriterInner::Binary(w) => w.write_recording(rec),
+            WriterInner::Parquet(w) => w.write_recording(rec),
         }
     }
 
@@ -297,6 +393,7 @@ impl RecordingWriter {
         let file = match self.inner {
             WriterInner::Csv(w) => w.finish()?,
             WriterInner::Binary(w) => w.finish()?,
+            WriterInner::Parquet(w) => w.finish()?,
         };
         file.sync_all()
             .map_err(|e| RecordingError::io(&self.writing, "cannot write", e))?;
