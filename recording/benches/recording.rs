@@ -113,6 +113,11 @@ fn reads<M: Measurement + 'static>(c: &mut Criterion<M>, clock: &str) {
     g.bench_function("pmrec_1M_rows_13_columns", |b| {
         b.iter(|| black_box(recording::read(&bin, &opts).expect("read binary")))
     });
+    let parquet = dir.path().join("capture.parquet");
+    recording::write(&parquet, &rec).expect("write parquet");
+    g.bench_function("parquet_1M_rows_13_columns", |b| {
+        b.iter(|| black_box(recording::read(&parquet, &opts).expect("read parquet")))
+    });
     g.finish();
 
     let rec = capture(CSV_ROWS);
@@ -143,6 +148,9 @@ fn writes(c: &mut Criterion) {
     g.sample_size(10);
     g.bench_function("pmrec_1M_rows_13_columns", |b| {
         b.iter(|| recording::write(&dir.path().join("w.pmrec"), black_box(&rec)).expect("write"))
+    });
+    g.bench_function("parquet_1M_rows_13_columns", |b| {
+        b.iter(|| recording::write(&dir.path().join("w.parquet"), black_box(&rec)).expect("write"))
     });
     g.finish();
     let rec = capture(CSV_ROWS);

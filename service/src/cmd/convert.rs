@@ -1,5 +1,5 @@
-//! `pmtemp convert`: CSV ↔ binary (`.pmrec`), formats by extension, streaming so that
-//! captures larger than memory convert too.
+//! `pmtemp convert`: between CSV, Parquet and `.pmrec` (and from MDF4), formats by
+//! extension, streaming (MDF4 excepted) so that captures larger than memory convert too.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -10,9 +10,9 @@ use pmtemp_recording::{ColumnMap, ReadOptions, RecordingReader, RecordingWriter}
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Recording to read (.csv or .pmrec).
+    /// Recording to read (.csv, .parquet, .mf4 or .pmrec).
     pub input: PathBuf,
-    /// Recording to write (.csv or .pmrec); written as OUT.partial and renamed when done.
+    /// Recording to write (.csv, .parquet or .pmrec); written as OUT.partial and renamed when done.
     pub output: PathBuf,
     /// Read file columns under other names: TARGET=SOURCE or TARGET=SOURCE*FACTOR,
     /// comma-separated or repeated (e.g. vq_ref_v=u_q,iq_a=i_q*1.2247).

@@ -44,7 +44,7 @@ pub struct Args {
     /// Table file from `pmtemp calibrate`, or `builtin` for the compiled-in tables.
     #[arg(long)]
     pub tables: String,
-    /// Recording to estimate over (.csv or .pmrec).
+    /// Recording to estimate over (.csv, .parquet, .mf4 or .pmrec).
     #[arg(long)]
     pub data: PathBuf,
     /// Output CSV: `t_s,t_magnet_est_c,valid`, then the other fields of each estimate.
