@@ -2,7 +2,9 @@
 # Needs python3 (to format the JSON summaries). Reproduces the README's continuous-estimation table (issue 12): simulates the
 # calibration set, the thermal-identification run and the duty-cycle recordings,
 # calibrates (with and without the thermal model), diagnoses the thermal-identification
-# run (which also raises each table's sigma to its held-out ΔVq error), and scores
+# run together with a heat run of the inverter (`heat-run`: the heatsink swept 25..105 °C,
+# which the calibration bench held near 40 °C), which also raises each table's sigma to
+# its held-out ΔVq error, and scores
 # `pmtemp estimate` on every recording with every table file.
 #
 #   scripts/continuous-accuracy.sh [WORKDIR]     # default: a temporary directory
@@ -14,7 +16,7 @@ pmtemp=$root/target/release/pmtemp
 work=${1:-$(mktemp -d)}
 mkdir -p "$work"
 cd "$work"
-for s in backemf staircase-30 staircase-70 grid-30 grid-70 thermal-id \
+for s in backemf staircase-30 staircase-70 grid-30 grid-70 thermal-id heat-run \
   drive-cycle-2k drive-cycle-10k standstill steps-2k steps-2k-400ms validate-wide; do
   [[ -f $s.pmrec ]] || "$pmtemp" simulate --scenario "$s" --out "$s.pmrec" >/dev/null
 done
@@ -22,8 +24,8 @@ cal=(backemf.pmrec staircase-30.pmrec staircase-70.pmrec grid-30.pmrec grid-70.p
 motor=$root/service/assets/default-motor.toml
 "$pmtemp" calibrate --motor "$motor" --data "${cal[@]}" --thermal-data thermal-id.pmrec \
   --out thermal.pmtt >/dev/null 2>&1
-"$pmtemp" diagnose --tables thermal.pmtt --data thermal-id.pmrec --out diagnosed.pmtt \
-  --quiet | grep -E "effect found|sigma" || true
+"$pmtemp" diagnose --tables thermal.pmtt --data thermal-id.pmrec heat-run.pmrec --out diagnosed.pmtt \
+  --quiet | grep -E "effect found|term|sigma" || true
 cat >row.py <<'PY'
 import json, sys
 c = json.load(sys.stdin)["continuous"]

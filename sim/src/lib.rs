@@ -54,6 +54,7 @@
 //! | `validate-fsw` | switching frequency stepping 7..12 kHz | 10 kHz | 79.5 s | 795 k |
 //! | `validate-heatsink` | heatsink temperature wandering 25..105 °C, device drop 0.8 %/K | 10 kHz | 79.5 s | 795 k |
 //! | `validate-wide` | `validate-varying` at 1200, 2400, 3000 and 3600 min⁻¹ | 10 kHz | 79.5 s | 795 k |
+//! | `heat-run` | diagnosis run: `validate-wide`'s steps while the heatsink wanders 25..105 °C at the real device drop (0.4 %/K) | 5 kHz | 79.5 s | 398 k |
 //! | `thermal-id` | thermal-model identification: random blocks of 20..120 s (0 and 600..3600 min⁻¹, id 0..−150 A, iq ±200 A), coolant 35 → 55 °C, magnet 42 → 79 °C and back, real time | 1 kHz | 2400 s | 2.4 M |
 //! | `drive-cycle-2k`, `drive-cycle-10k` | drive cycle: speed profile 0..3400 min⁻¹ with standstill, current changing every 0.1..2 s (steps and ramps), magnet ~70 °C heating from losses, real time | 2 / 10 kHz | 155 s | 310 k / 1.55 M |
 //! | `standstill` | 20 s at 1200..1800 min⁻¹, 60 s at standstill holding iq 150 A, 20 s at 100..300 min⁻¹, 20 s of motion | 2 kHz | 132.5 s | 265 k |

@@ -654,6 +654,7 @@ const BUILTINS: &[(&str, &str)] = &[
         "validate-wide",
         include_str!("../scenarios/validate-wide.toml"),
     ),
+    ("heat-run", include_str!("../scenarios/heat-run.toml")),
     ("thermal-id", include_str!("../scenarios/thermal-id.toml")),
     (
         "drive-cycle-2k",
@@ -709,6 +710,7 @@ const BUILTIN_NAMES: &[&str] = &[
     "validate-fsw",
     "validate-heatsink",
     "validate-wide",
+    "heat-run",
     "thermal-id",
     "drive-cycle-2k",
     "drive-cycle-10k",

@@ -76,7 +76,9 @@
 //! * `uncertainty_c`: one sigma. The voltage model's systematic part is the
 //!   sensitivity of eq. (3) at the operating point times the model's sigmas (the
 //!   table's `sigma_v` — cross-validated by calibration, raised by `pmtemp diagnose` to
-//!   the error held out on other recordings — weighted in blend mode, and the parameter set's
+//!   the error held out on other recordings — weighted in blend mode and, beyond an
+//!   axis, grown with the extrapolation distance to twice its value at the range
+//!   margin; and the parameter set's
 //!   `parameter_sigma_pct`) in quadrature, low-passed like the estimate (the errors it
 //!   describes are systematic and do not average out); with fusion the filter's own
 //!   variance is added to it in quadrature, so it grows while the thermal model
@@ -838,6 +840,7 @@ impl Estimator {
         let numerator_without_dvq =
             vq_v - p.ra_ohm * iq_a - p.lq_h * diq_dt_a_s - (p.ld_h * id_a + p.flux_wb) * omega;
         let mut far_out = false;
+        let mut extrapolation = 0.0f64;
         let mut first_cells = Stencil::default();
         let mut own_cells;
         for (k, table) in self.model.tables.iter().take(MAX_TABLES).enumerate() {
@@ -859,6 +862,10 @@ impl Estimator {
                 }
                 far_out |= look.speed_excess_rad_s > cfg.speed_range_margin_rad_s
                     || look.current_excess_a > cfg.current_range_margin_a;
+                extrapolation = extrapolation.max(
+                    look.speed_excess_rad_s / cfg.speed_range_margin_rad_s
+                        + look.current_excess_a / cfg.current_range_margin_a,
+                );
             }
             let extension_v = if has_extension {
                 let dead_time_v = if self.extension.needs_dead_time() {
@@ -900,6 +907,10 @@ impl Estimator {
                 (b.heaviest, b.value_c, sigma)
             }
         };
+        // The held-out sigma was measured inside the tables; beyond an axis the table is
+        // extrapolated and its error grows with the distance, to twice that sigma at
+        // the margin where the sample stops being used.
+        let sigma_dvq_v = sigma_dvq_v * (1.0 + extrapolation);
         out.t_magnet_raw_c = raw_c;
         st.table_in_use = table_in_use as u8;
         st.parameter_set = set_index;
