@@ -94,7 +94,7 @@
 use crate::extension::{ExtensionDvq, ExtensionError, ResolvedExtension, dead_time_dvq_v};
 use crate::fusion::{FusionFilter, ProcessNoise, ThermalInputs};
 use crate::model::{CalibratedModel, ModelError, ParameterSigma};
-use crate::params::PARAMETER_SET_COUNT;
+use crate::params::{MotorParameters, PARAMETER_SET_COUNT};
 use crate::selection::{blend, select_nearest};
 use crate::sensitivity::sensitivity_with_inverses;
 use crate::voltage_error::Stencil;
@@ -675,20 +675,68 @@ impl Estimator {
         out
     }
 
-    /// Steps 1-9 of the module docs: the flags that depend on this sample, and what
-    /// the fusion filter needs of it.
+    /// Steps 1-9 of the module docs, one function per step: the flags that depend on
+    /// this sample, and what the fusion filter needs of it.
     #[inline]
     fn evaluate(&mut self, sample: &InverterSample, out: &mut TemperatureEstimate) -> Evaluated {
-        let ts = sample.timestamp_ns;
-        let st = &mut self.state;
         let mut result = Evaluated::default();
+        let dt_s = match self.check_order(sample.timestamp_ns) {
+            Ok(dt_s) => dt_s,
+            Err(bits) => {
+                result.flags = bits;
+                return result;
+            }
+        };
+        if !self.input_plausible(sample) {
+            self.state.previous_ready = false;
+            self.state.vq_count = 0;
+            result.flags = flags::BAD_INPUT;
+            return result;
+        }
+        let omega = sample.omega_e_rad_s;
+        result.thermal_ok = true;
+        result.omega_abs_rad_s = omega.abs();
+        result.current_sq_a2 = sample.id_a * sample.id_a + sample.iq_a * sample.iq_a;
+        self.update_rates(dt_s);
+        let dynamics = self.q_axis_dynamics(sample, dt_s);
+        let mut flag_bits = self.detect_transient(sample, dt_s);
+        let (id_a, iq_a) = self.operating_point(sample, &dynamics);
+        let Some(extension) = self.extension_terms(sample, id_a, iq_a) else {
+            result.flags = flag_bits | flags::BAD_INPUT;
+            return result;
+        };
+        if omega.abs() < self.config.min_speed_rad_s {
+            result.flags = flag_bits | flags::LOW_SPEED;
+            return result;
+        }
+        let eq3 = self.equation_3(omega, id_a, iq_a, &dynamics, &extension, out);
+        flag_bits |= eq3.flags;
+        let (raw_c, uncertainty_c) = self.select_table(sample, &eq3, out);
+        if raw_c.is_nan() {
+            result.flags = flag_bits | flags::BAD_INPUT;
+            return result;
+        }
+        flag_bits |= self.check_plausibility(raw_c, flag_bits, eq3.far_out);
+        let usable = flag_bits & (flags::TRANSIENT | flags::BAD_INPUT) == 0 && !eq3.far_out;
+        if usable {
+            self.low_pass(raw_c, uncertainty_c, dt_s);
+            result.usable = true;
+            result.raw_c = raw_c;
+            result.sigma_c = uncertainty_c;
+        }
+        result.flags = flag_bits;
+        result
+    }
 
-        // 1. Order and timing.
+    /// Step 1: the interval since the last sample, or the flags that end this one. A
+    /// gap restarts the slew detector, the derivative and the voltage-model filters.
+    #[inline]
+    fn check_order(&mut self, ts: u64) -> Result<f64, u32> {
+        let st = &mut self.state;
         let mut dt_s = 0.0;
         if st.time_ready {
             if ts == st.last_timestamp_ns {
-                result.flags = flags::OUT_OF_ORDER;
-                return result;
+                return Err(flags::OUT_OF_ORDER);
             }
             if ts < st.last_timestamp_ns {
                 st.last_timestamp_ns = ts;
@@ -696,8 +744,7 @@ impl Estimator {
                 st.previous_ready = false;
                 st.vq_count = 0;
                 st.transient_until_ns = ts.saturating_add(self.holdoff_ns);
-                result.flags = flags::OUT_OF_ORDER;
-                return result;
+                return Err(flags::OUT_OF_ORDER);
             }
             let gap_ns = ts - st.last_timestamp_ns;
             if gap_ns > self.max_gap_ns {
@@ -714,32 +761,30 @@ impl Estimator {
         }
         st.last_timestamp_ns = ts;
         st.time_ready = true;
+        Ok(dt_s)
+    }
 
-        // 2. Input. `abs() <= limit` is false for NaN, and the limits are finite, so
-        // infinities fail too.
-        let cfg = &self.config;
-        let omega = sample.omega_e_rad_s;
+    /// Step 2. `abs() <= limit` is false for NaN, and the limits are finite, so
+    /// infinities fail too.
+    #[inline]
+    fn input_plausible(&self, sample: &InverterSample) -> bool {
         let current_limit = self.current_limit_a;
         let voltage_limit = self.voltage_limit_v;
-        let has_ref = sample.has(channel::CURRENT_REF);
-        let input_ok = sample.id_a.abs() <= current_limit
+        sample.id_a.abs() <= current_limit
             && sample.iq_a.abs() <= current_limit
-            && (!has_ref
+            && (!sample.has(channel::CURRENT_REF)
                 || (sample.id_ref_a.abs() <= current_limit
                     && sample.iq_ref_a.abs() <= current_limit))
             && sample.vd_ref_v.abs() <= voltage_limit
             && sample.vq_ref_v.abs() <= voltage_limit
-            && omega.abs() <= self.speed_limit_rad_s;
-        if !input_ok {
-            st.previous_ready = false;
-            st.vq_count = 0;
-            result.flags = flags::BAD_INPUT;
-            return result;
-        }
-        result.thermal_ok = true;
-        result.omega_abs_rad_s = omega.abs();
-        result.current_sq_a2 = sample.id_a * sample.id_a + sample.iq_a * sample.iq_a;
+            && sample.omega_e_rad_s.abs() <= self.speed_limit_rad_s
+    }
 
+    /// The filter gains for this sample interval (recomputed only when it changes).
+    #[inline]
+    fn update_rates(&mut self, dt_s: f64) {
+        let st = &mut self.state;
+        let cfg = &self.config;
         if dt_s > 0.0 && dt_s != st.rates_dt_s {
             st.rates_dt_s = dt_s;
             st.slew_inv_per_s = 1.0 / (cfg.slew_filter_time_constant_s + dt_s);
@@ -747,29 +792,47 @@ impl Estimator {
             st.filter_alpha = dt_s / (cfg.filter_time_constant_s + dt_s);
             st.plausibility_alpha = dt_s / (cfg.plausibility_filter_time_constant_s + dt_s);
         }
+    }
 
-        // 3. Dynamics: the measured current's derivative over the last interval, and
-        // vq* at that interval's midpoint less the controller's delay.
+    /// Step 3, dynamics: the measured current's derivative over the last interval,
+    /// and vq* at that interval's midpoint less the controller's delay.
+    #[inline]
+    fn q_axis_dynamics(&mut self, sample: &InverterSample, dt_s: f64) -> QAxisDynamics {
+        let st = &mut self.state;
+        let cfg = &self.config;
         st.vq_head = (st.vq_head + 1) % VQ_HISTORY;
         st.vq_history_v[st.vq_head] = sample.vq_ref_v;
         st.vq_count = (st.vq_count + 1).min(VQ_HISTORY);
-        let (id_meas_a, iq_meas_a, diq_dt_a_s, vq_v) =
-            if cfg.dynamic_q_axis && st.previous_ready && dt_s > 0.0 {
-                let back = 0.5 + cfg.voltage_ref_delay_samples;
-                (
-                    0.5 * (sample.id_a + st.previous_id_a),
-                    0.5 * (sample.iq_a + st.previous_iq_a),
-                    (sample.iq_a - st.previous_iq_a) / dt_s,
-                    delayed(&st.vq_history_v, st.vq_head, st.vq_count, back),
-                )
-            } else {
-                (sample.id_a, sample.iq_a, 0.0, sample.vq_ref_v)
-            };
+        let dynamics = if cfg.dynamic_q_axis && st.previous_ready && dt_s > 0.0 {
+            let back = 0.5 + cfg.voltage_ref_delay_samples;
+            QAxisDynamics {
+                id_a: 0.5 * (sample.id_a + st.previous_id_a),
+                iq_a: 0.5 * (sample.iq_a + st.previous_iq_a),
+                diq_dt_a_s: (sample.iq_a - st.previous_iq_a) / dt_s,
+                vq_v: delayed(&st.vq_history_v, st.vq_head, st.vq_count, back),
+            }
+        } else {
+            QAxisDynamics {
+                id_a: sample.id_a,
+                iq_a: sample.iq_a,
+                diq_dt_a_s: 0.0,
+                vq_v: sample.vq_ref_v,
+            }
+        };
         st.previous_ready = true;
         st.previous_id_a = sample.id_a;
         st.previous_iq_a = sample.iq_a;
+        dynamics
+    }
 
-        // Transient detection on the measured currents.
+    /// Step 3, transients: a dirty derivative of the measured currents and the speed
+    /// against the slew limits; `TRANSIENT` until the hold-off after the last excess.
+    #[inline]
+    fn detect_transient(&mut self, sample: &InverterSample, dt_s: f64) -> u32 {
+        let st = &mut self.state;
+        let cfg = &self.config;
+        let ts = sample.timestamp_ns;
+        let omega = sample.omega_e_rad_s;
         let mut flag_bits = 0;
         if st.slew_ready && dt_s > 0.0 {
             let inv = st.slew_inv_per_s;
@@ -801,46 +864,77 @@ impl Estimator {
         if ts < st.transient_until_ns {
             flag_bits |= flags::TRANSIENT;
         }
+        flag_bits
+    }
 
-        // 4. Operating point.
-        let tolerance = cfg.current_tracking_tolerance_a;
-        let tracking = has_ref
+    /// Step 4: the references when the measured currents track them (eq. 4: the
+    /// calibration used them), else the measured currents.
+    #[inline]
+    fn operating_point(&self, sample: &InverterSample, dynamics: &QAxisDynamics) -> (f64, f64) {
+        let st = &self.state;
+        let tolerance = self.config.current_tracking_tolerance_a;
+        let tracking = sample.has(channel::CURRENT_REF)
             && (sample.id_ref_a - st.id_smooth_a).abs() <= tolerance
             && (sample.iq_ref_a - st.iq_smooth_a).abs() <= tolerance;
-        let (id_a, iq_a) = if tracking {
+        if tracking {
             (sample.id_ref_a, sample.iq_ref_a)
         } else {
-            (id_meas_a, iq_meas_a)
-        };
-        let has_extension = !self.extension.is_empty();
-        let extension = if has_extension {
-            match self.extension.evaluate(sample, omega, id_a, iq_a) {
-                Some(e) => e,
-                None => {
-                    result.flags = flag_bits | flags::BAD_INPUT;
-                    return result;
-                }
-            }
-        } else {
-            ExtensionDvq::default()
-        };
-
-        // 5. Low speed.
-        if omega.abs() < cfg.min_speed_rad_s {
-            result.flags = flag_bits | flags::LOW_SPEED;
-            return result;
+            (dynamics.id_a, dynamics.iq_a)
         }
+    }
 
-        // 6. Eq. (3) with every table.
+    /// The extension's terms at this operating point; `None` when the sample lacks a
+    /// channel they read (the sample is then `BAD_INPUT`).
+    #[inline]
+    fn extension_terms(
+        &self,
+        sample: &InverterSample,
+        id_a: f64,
+        iq_a: f64,
+    ) -> Option<ExtensionDvq> {
+        if self.extension.is_empty() {
+            Some(ExtensionDvq::default())
+        } else {
+            self.extension
+                .evaluate(sample, sample.omega_e_rad_s, id_a, iq_a)
+        }
+    }
+
+    /// Step 6: eq. (3) with the dynamic q-axis term and every table, into
+    /// `out.t_magnet_per_table_c`.
+    #[inline]
+    fn equation_3(
+        &mut self,
+        omega: f64,
+        id_a: f64,
+        iq_a: f64,
+        dynamics: &QAxisDynamics,
+        extension: &ExtensionDvq,
+        out: &mut TemperatureEstimate,
+    ) -> Equation3 {
+        let cfg = &self.config;
+        let st = &mut self.state;
         let (set_index, p) = self.model.parameters.select(id_a, iq_a);
         let set = set_index as usize % PARAMETER_SET_COUNT;
         let inv_flux_beta = self.inv_flux_beta[set];
         let inv_omega = 1.0 / omega;
         let inv_denominator = inv_flux_beta * inv_omega;
-        let numerator_without_dvq =
-            vq_v - p.ra_ohm * iq_a - p.lq_h * diq_dt_a_s - (p.ld_h * id_a + p.flux_wb) * omega;
-        let mut far_out = false;
-        let mut extrapolation = 0.0f64;
+        let numerator_without_dvq = dynamics.vq_v
+            - p.ra_ohm * iq_a
+            - p.lq_h * dynamics.diq_dt_a_s
+            - (p.ld_h * id_a + p.flux_wb) * omega;
+        let has_extension = !self.extension.is_empty();
+        let mut result = Equation3 {
+            flags: 0,
+            far_out: false,
+            extrapolation: 0.0,
+            set_index,
+            parameters: *p,
+            id_a,
+            iq_a,
+            inv_flux_beta,
+            inv_omega,
+        };
         let mut first_cells = Stencil::default();
         let mut own_cells;
         for (k, table) in self.model.tables.iter().take(MAX_TABLES).enumerate() {
@@ -858,11 +952,11 @@ impl Estimator {
                 if look.speed_excess_rad_s > cfg.speed_axis_tolerance_rad_s
                     || look.current_excess_a > CURRENT_AXIS_TOLERANCE_A
                 {
-                    flag_bits |= flags::OUT_OF_RANGE;
+                    result.flags |= flags::OUT_OF_RANGE;
                 }
-                far_out |= look.speed_excess_rad_s > cfg.speed_range_margin_rad_s
+                result.far_out |= look.speed_excess_rad_s > cfg.speed_range_margin_rad_s
                     || look.current_excess_a > cfg.current_range_margin_a;
-                extrapolation = extrapolation.max(
+                result.extrapolation = result.extrapolation.max(
                     look.speed_excess_rad_s / cfg.speed_range_margin_rad_s
                         + look.current_excess_a / cfg.current_range_margin_a,
                 );
@@ -886,18 +980,28 @@ impl Estimator {
             }
             out.t_magnet_per_table_c[k] = t_k;
         }
+        result
+    }
 
-        // 7. Selection.
+    /// Step 7: the raw estimate among the tables by the selection mode, and its
+    /// one-sigma uncertainty at this operating point (paper, Table 1).
+    #[inline]
+    fn select_table(
+        &mut self,
+        sample: &InverterSample,
+        eq3: &Equation3,
+        out: &mut TemperatureEstimate,
+    ) -> (f64, f64) {
         let n = self.table_count.min(MAX_TABLES);
         let estimates = &out.t_magnet_per_table_c[..n];
         let temps = &self.calibration_temps_c[..n];
-        let (table_in_use, raw_c, sigma_dvq_v) = match cfg.selection {
+        let (table_in_use, raw_c, sigma_dvq_v) = match self.config.selection {
             SelectionMode::Nearest => {
                 let (k, t) = select_nearest(estimates, temps);
                 (k, t, self.sigma_v[k % MAX_TABLES])
             }
             SelectionMode::Blend => {
-                let b = blend(estimates, temps, cfg.blend_width_c);
+                let b = blend(estimates, temps, self.config.blend_width_c);
                 let sigma = self
                     .sigma_v
                     .iter()
@@ -910,10 +1014,11 @@ impl Estimator {
         // The held-out sigma was measured inside the tables; beyond an axis the table is
         // extrapolated and its error grows with the distance, to twice that sigma at
         // the margin where the sample stops being used.
-        let sigma_dvq_v = sigma_dvq_v * (1.0 + extrapolation);
+        let sigma_dvq_v = sigma_dvq_v * (1.0 + eq3.extrapolation);
         out.t_magnet_raw_c = raw_c;
-        st.table_in_use = table_in_use as u8;
-        st.parameter_set = set_index;
+        self.state.table_in_use = table_in_use as u8;
+        self.state.parameter_set = eq3.set_index;
+        let set = eq3.set_index as usize % PARAMETER_SET_COUNT;
         let mut sigma_pct = self.sigma_pct[set];
         let winding_reference_c = self.winding_reference_c[table_in_use % MAX_TABLES];
         if sample.has(channel::WINDING) && winding_reference_c.is_finite() {
@@ -924,52 +1029,58 @@ impl Estimator {
                 sigma_pct.ra_pct = sigma_pct.ra_pct.hypot(ra_shift_pct);
             }
         }
-        let uncertainty_c =
-            sensitivity_with_inverses(p, inv_flux_beta, inv_omega, id_a, iq_a, raw_c)
-                .combine(sigma_dvq_v, &sigma_pct);
-        if raw_c.is_nan() {
-            result.flags = flag_bits | flags::BAD_INPUT;
-            return result;
-        }
+        let uncertainty_c = sensitivity_with_inverses(
+            &eq3.parameters,
+            eq3.inv_flux_beta,
+            eq3.inv_omega,
+            eq3.id_a,
+            eq3.iq_a,
+            raw_c,
+        )
+        .combine(sigma_dvq_v, &sigma_pct);
+        (raw_c, uncertainty_c)
+    }
 
-        // 8. Plausibility on the pre-filtered value. In a transient the raw value says
-        // nothing about the sample (L·di/dt beyond what two samples resolve), so it
-        // neither enters nor is judged.
-        if flag_bits & flags::TRANSIENT == 0 && !far_out {
-            st.plausibility_count = st.plausibility_count.saturating_add(1);
-            let gain = growing_gain(st.plausibility_alpha, st.plausibility_count);
-            st.plausibility_c = if st.plausibility_count == 1 {
-                raw_c
-            } else {
-                st.plausibility_c + gain * (raw_c - st.plausibility_c)
-            };
-            let pre = st.plausibility_c;
-            if !(pre >= cfg.min_plausible_temp_c && pre <= cfg.max_plausible_temp_c) {
-                flag_bits |= flags::BAD_INPUT;
-            }
+    /// Step 8: plausibility on the pre-filtered value. In a transient the raw value
+    /// says nothing about the sample (L·di/dt beyond what two samples resolve), so it
+    /// neither enters nor is judged.
+    #[inline]
+    fn check_plausibility(&mut self, raw_c: f64, flag_bits: u32, far_out: bool) -> u32 {
+        if flag_bits & flags::TRANSIENT != 0 || far_out {
+            return 0;
         }
+        let st = &mut self.state;
+        st.plausibility_count = st.plausibility_count.saturating_add(1);
+        let gain = growing_gain(st.plausibility_alpha, st.plausibility_count);
+        st.plausibility_c = if st.plausibility_count == 1 {
+            raw_c
+        } else {
+            st.plausibility_c + gain * (raw_c - st.plausibility_c)
+        };
+        let pre = st.plausibility_c;
+        if pre >= self.config.min_plausible_temp_c && pre <= self.config.max_plausible_temp_c {
+            0
+        } else {
+            flags::BAD_INPUT
+        }
+    }
 
-        // 9. Voltage-model low-pass, a growing-window mean at first.
-        let usable = flag_bits & (flags::TRANSIENT | flags::BAD_INPUT) == 0 && !far_out;
-        if usable {
-            st.filter_count = st.filter_count.saturating_add(1);
-            if st.filter_ready {
-                let gain = growing_gain(st.filter_alpha, st.filter_count);
-                st.filtered_c += gain * (raw_c - st.filtered_c);
-                st.uncertainty_c += gain * (uncertainty_c - st.uncertainty_c);
-                st.usable_time_s += dt_s;
-            } else {
-                st.filtered_c = raw_c;
-                st.uncertainty_c = uncertainty_c;
-                st.usable_time_s = 0.0;
-                st.filter_ready = true;
-            }
-            result.usable = true;
-            result.raw_c = raw_c;
-            result.sigma_c = uncertainty_c;
+    /// Step 9: the voltage-model low-pass, a growing-window mean at first.
+    #[inline]
+    fn low_pass(&mut self, raw_c: f64, uncertainty_c: f64, dt_s: f64) {
+        let st = &mut self.state;
+        st.filter_count = st.filter_count.saturating_add(1);
+        if st.filter_ready {
+            let gain = growing_gain(st.filter_alpha, st.filter_count);
+            st.filtered_c += gain * (raw_c - st.filtered_c);
+            st.uncertainty_c += gain * (uncertainty_c - st.uncertainty_c);
+            st.usable_time_s += dt_s;
+        } else {
+            st.filtered_c = raw_c;
+            st.uncertainty_c = uncertainty_c;
+            st.usable_time_s = 0.0;
+            st.filter_ready = true;
         }
-        result.flags = flag_bits;
-        result
     }
 
     /// Step 10: collects the sample into the fusion block and, when the block is
@@ -1166,6 +1277,34 @@ impl Estimator {
         out.table_in_use = st.table_in_use;
         out.parameter_set = st.parameter_set;
     }
+}
+
+/// Step 3's currents and voltage for eq. (3): at the last interval's midpoint with the
+/// dynamic q-axis term, else this sample's.
+#[derive(Debug, Clone, Copy)]
+struct QAxisDynamics {
+    id_a: f64,
+    iq_a: f64,
+    diq_dt_a_s: f64,
+    vq_v: f64,
+}
+
+/// What step 6 found beyond the per-table temperatures.
+#[derive(Debug, Clone, Copy)]
+struct Equation3 {
+    flags: u32,
+    /// A lookup lay beyond a range margin: the sample is not usable.
+    far_out: bool,
+    /// Largest distance beyond the axes, in range margins (speed plus current).
+    extrapolation: f64,
+    set_index: u8,
+    /// The parameter set of (id, iq) (a copy: 64 bytes, and the later steps borrow
+    /// the estimator mutably).
+    parameters: MotorParameters,
+    id_a: f64,
+    iq_a: f64,
+    inv_flux_beta: f64,
+    inv_omega: f64,
 }
 
 /// What `evaluate` found about one sample, for the filters.
