@@ -21,6 +21,9 @@ use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use pmtemp_shared::{DriveStatus, InverterSample, TemperatureEstimate, qos};
 
+pub mod sem;
+pub use sem::EventTrigger;
+
 /// The iceoryx2 service flavour every pmtemp process uses: inter-process, shared memory.
 pub type Svc = ipc::Service;
 

@@ -78,6 +78,12 @@ pub struct Args {
     /// The subscriber's wait strategy.
     #[arg(long, value_enum, default_value = "match")]
     pub subscriber: SubscriberChoice,
+    /// iceoryx2 event trigger(s) of the event-driven runs: `socket` (iceoryx2's default,
+    /// a Unix datagram) and/or `semaphore` (`ipc::sem`: daemon `wait = { strategy =
+    /// "semaphore" }`, producer `--event semaphore`, an event subscriber on the drive's
+    /// semaphore estimate events). `socket,semaphore` runs both, side by side with uds.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "socket")]
+    pub event: Vec<crate::ipc::EventTrigger>,
     /// Sweep the rates of `--sweep-rates` (each for `--duration`), per combination up to
     /// the first rate that loses samples.
     #[arg(long)]
@@ -217,6 +223,10 @@ fn run_subscriber(args: &Args) -> Result<()> {
         lock_memory: args.rt_priority.is_some(),
     };
     rt.validate().map_err(anyhow::Error::msg)?;
+    let event = match args.event.as_slice() {
+        [e] => *e,
+        _ => bail!("--role subscriber needs one --event"),
+    };
     let opts = SubscriberOptions {
         namespace: args
             .namespace
@@ -225,6 +235,7 @@ fn run_subscriber(args: &Args) -> Result<()> {
         drive_id: 0,
         transport,
         mode,
+        event,
         period_ns: (1e9 / positive(args.rate, "--rate")?) as u64,
         wake_ahead_ns: (args.wake_ahead_us.max(0.0) * 1e3) as u64,
         cyclic_period_ns: (positive(args.cyclic_period_us, "--cyclic-period-us")? * 1e3) as u64,
@@ -319,12 +330,25 @@ fn orchestrate(args: &Args) -> Result<()> {
             SubscriberChoice::All => SubscriberMode::ALL.to_vec(),
         }
     };
-    // Transports innermost, so that the two runs of a ratio are taken side by side.
+    let mut events = args.event.clone();
+    events.dedup();
+    if events.is_empty() {
+        bail!("--event needs socket and/or semaphore");
+    }
+    // Transports (and iceoryx2's event triggers) innermost, so that the runs of a ratio
+    // are taken side by side. The trigger matters only where something is event-driven.
     let mut combos = Vec::new();
     for &w in &waits {
         for sm in subscribers(w) {
             for &t in &transports {
-                combos.push((t, w, sm));
+                let event_driven = w == DaemonWait::Event || sm == SubscriberMode::Event;
+                if t == Transport::Iceoryx2 && event_driven {
+                    for &e in &events {
+                        combos.push((t, w, sm, e));
+                    }
+                } else {
+                    combos.push((t, w, sm, crate::ipc::EventTrigger::Socket));
+                }
             }
         }
     }
@@ -408,7 +432,7 @@ fn orchestrate(args: &Args) -> Result<()> {
                 let l = &r.subscriber.sample_to_estimate;
                 eprintln!(
                     "{}: sample→estimate p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs; lost {}, \
-                     missing {}, producer misses {:.3} %, CPU daemon {:.0} %",
+                     missing {}, producer misses {:.3} %, CPU daemon {:.0} % ({:.1} µs/sample)",
                     r.label,
                     l.p50_us,
                     l.p99_us,
@@ -416,7 +440,8 @@ fn orchestrate(args: &Args) -> Result<()> {
                     r.lost_samples,
                     r.missing_at_subscriber,
                     r.deadline_miss_pct,
-                    r.cpu.daemon_pct
+                    r.cpu.daemon_pct,
+                    r.cpu.daemon_us_per_sample
                 );
                 runs.push(r.clone());
                 Ok(Some(r))
@@ -428,13 +453,14 @@ fn orchestrate(args: &Args) -> Result<()> {
             }
         }
     };
-    for &(transport, wait, subscriber) in &combos {
+    for &(transport, wait, subscriber, event) in &combos {
         let base = RunSpec {
             transport,
             wait,
             subscriber,
             rate_hz: args.rate,
             duration_s: args.duration,
+            event,
         };
         if args.sweep {
             sweeps.push(lt::sweep(
@@ -478,8 +504,8 @@ fn orchestrate(args: &Args) -> Result<()> {
                     .iter()
                     .filter_map(|w| {
                         summary.runs.iter().find(|r| {
-                            (r.spec.transport, r.spec.wait, r.spec.subscriber)
-                                == (w.transport, w.wait, w.subscriber)
+                            (r.spec.transport, r.spec.wait, r.spec.subscriber, r.spec.event)
+                                == (w.transport, w.wait, w.subscriber, w.event)
                                 && Some(r.spec.rate_hz) == w.highest_zero_loss_hz
                         })
                     })

@@ -93,6 +93,11 @@ pub struct Args {
     /// load test's baseline; the daemon must run with the same `--transport`).
     #[arg(long, value_enum, default_value_t = Transport::Iceoryx2)]
     pub transport: Transport,
+    /// Which iceoryx2 event the notifications use: `socket` (iceoryx2's default, the
+    /// drive's `sample_events`) or `semaphore` (the namespace's semaphore wake-up, for a
+    /// daemon with `wait = { strategy = "semaphore" }`).
+    #[arg(long, value_enum, default_value_t = crate::ipc::EventTrigger::Socket)]
+    pub event: crate::ipc::EventTrigger,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -124,6 +129,7 @@ pub fn run(args: Args) -> Result<()> {
         pacing,
         duration_s: args.duration,
         notify: args.notify,
+        event: args.event,
         notify_every_samples: args.notify_every_samples,
         notify_interval_ns: (args.notify_interval_us * 1e3) as u64,
         spin_ns: (args.spin_us * 1e3) as u64,

@@ -27,6 +27,13 @@ pub enum WaitStrategy {
     /// `--notify every`). Least CPU; latency of one event hop.
     #[default]
     Event,
+    /// As `event`, woken through iceoryx2's semaphore event trigger instead of its
+    /// default Unix datagram (`ipc::sem`): one futex per wake-up instead of about eight
+    /// system calls, for the one-drive latency path. The producers must notify with
+    /// `--event semaphore`; every drive of the namespace shares one wake-up service.
+    /// Time-driven work (staleness, status) is woken by an alarm thread, because the
+    /// semaphore has no file descriptor to wait on with a timeout.
+    Semaphore,
     /// Spin on the subscribers. Lowest latency, one whole core.
     Poll,
     /// Knows the sample period: sleeps until `wake_ahead_us` before the next sample is due,
@@ -537,6 +544,8 @@ tables = "builtin"
         );
         let c = parse(&format!("wait = {{ strategy = \"poll\" }}\n{MINIMAL}")).unwrap();
         assert_eq!(c.wait, WaitStrategy::Poll);
+        let c = parse(&format!("wait = {{ strategy = \"semaphore\" }}\n{MINIMAL}")).unwrap();
+        assert_eq!(c.wait, WaitStrategy::Semaphore);
         let e = parse(&format!(
             "wait = {{ strategy = \"adaptive\", period_us = 50, wake_ahead_us = 60 }}\n{MINIMAL}"
         ))

@@ -12,6 +12,14 @@
 //! binds ([`crate::transport::uds`]); the event strategy then waits in `ppoll` on them.
 //! Everything else (pipeline, status on iceoryx2, wait strategies) is the same code.
 //!
+//! `wait = { strategy = "semaphore" }` is the event strategy woken through iceoryx2's
+//! semaphore trigger ([`ipc::sem`]) instead of its default Unix datagram: one listener
+//! on the namespace's semaphore wake-up service, which every producer (`--event
+//! semaphore`) notifies, and a blocking wait on it; an alarm thread notifies the same
+//! service at the next staleness or status deadline, since the semaphore offers no
+//! usable timed wait. Estimates are also notified on each drive's semaphore estimate
+//! events.
+//!
 //! Signals: SIGINT/SIGTERM end the loop, every port and the node are dropped, which
 //! removes this daemon's iceoryx2 resources. SIGHUP re-reads the configuration and the
 //! tables; if anything in them is wrong the running ones stay and the error is logged
@@ -106,6 +114,9 @@ enum EstimateOutput {
     Iceoryx2 {
         publisher: ipc::EstimatePublisher,
         events: ipc::EventNotifier,
+        /// `wait = semaphore`: the drive's semaphore estimate events, notified after
+        /// `events` ([`ipc::sem`]).
+        sem_events: Option<ipc::sem::SemNotifier>,
         /// After the ports that belong to it (drop order); watched for a full subscriber
         /// table, which refuses further clients.
         service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
@@ -135,6 +146,7 @@ struct DrivePorts {
 impl DrivePorts {
     fn open(
         node: &iceoryx2::node::Node<Svc>,
+        sem_node: Option<&iceoryx2::node::Node<ipc::sem::SemService>>,
         namespace: &str,
         id: u32,
         event: bool,
@@ -158,9 +170,19 @@ impl DrivePorts {
                         None
                     },
                 };
+                let sem_events = match sem_node {
+                    Some(n) => {
+                        let svc = ipc::sem::estimate_wake_service(n, namespace, id)?;
+                        let notifier = ipc::sem::notifier(&svc)?;
+                        services.push(Box::new(svc));
+                        Some(notifier)
+                    }
+                    None => None,
+                };
                 let output = EstimateOutput::Iceoryx2 {
                     publisher: ipc::estimate_publisher(&estimates)?,
                     events: ipc::notifier(&estimate_events)?,
+                    sem_events,
                     service: estimates,
                 };
                 services.push(Box::new(samples));
@@ -249,8 +271,14 @@ impl DrivePorts {
 
     /// Wakes event-driven iceoryx2 clients (uds subscribers wake on their socket).
     fn notify_estimates(&self) {
-        if let EstimateOutput::Iceoryx2 { events, .. } = &self.output {
+        if let EstimateOutput::Iceoryx2 {
+            events, sem_events, ..
+        } = &self.output
+        {
             let _ = events.notify();
+            if let Some(n) = sem_events {
+                let _ = n.notify();
+            }
         }
     }
 
@@ -371,6 +399,33 @@ impl DrivePorts {
     }
 }
 
+/// `wait = semaphore`: the namespace's sample wake-up listener and the alarm that wakes
+/// it for the time-driven work. Field order is drop order (the alarm thread holds a
+/// notifier on the service).
+struct SemWait {
+    alarm: ipc::sem::Alarm,
+    listener: ipc::sem::SemListener,
+    _service: ipc::sem::SemEventFactory,
+}
+
+impl SemWait {
+    fn open(node: &iceoryx2::node::Node<ipc::sem::SemService>, namespace: &str) -> Result<Self> {
+        let service = ipc::sem::sample_wake_service(node, namespace)?;
+        let listener = ipc::sem::listener(&service)?;
+        let alarm = ipc::sem::Alarm::start(
+            "pmtemp-serve-alarm",
+            ipc::sem::AlarmTarget::SampleWake {
+                namespace: namespace.to_string(),
+            },
+        )?;
+        Ok(Self {
+            alarm,
+            listener,
+            _service: service,
+        })
+    }
+}
+
 fn pollfd(fd: std::os::fd::RawFd) -> libc::pollfd {
     libc::pollfd {
         fd,
@@ -428,11 +483,12 @@ enum LoopEnd {
 }
 
 /// What stays the same across reloads that only swap tables and settings.
-fn port_layout(c: &Config) -> (String, Vec<u32>, bool) {
+fn port_layout(c: &Config) -> (String, Vec<u32>, bool, bool) {
     (
         c.namespace.clone(),
         c.drives.iter().map(|d| d.id).collect(),
         c.wait == WaitStrategy::Event,
+        c.wait == WaitStrategy::Semaphore,
     )
 }
 
@@ -478,6 +534,20 @@ pub fn run_with_transport(
     loop {
         let node = ipc::create_node("pmtemp-serve")?;
         let event = daemon.config.wait == WaitStrategy::Event;
+        // The semaphore wake-up: its own node (service type and prefix, `ipc::sem`), its
+        // listener before the drives' sample subscribers, so that a producer that sees
+        // the daemon's subscriber also reaches its listener.
+        let sem_node = if daemon.config.wait == WaitStrategy::Semaphore
+            && daemon.transport == Transport::Iceoryx2
+        {
+            Some(ipc::sem::create_node("pmtemp-serve")?)
+        } else {
+            None
+        };
+        let sem_wait = match &sem_node {
+            Some(n) => Some(SemWait::open(n, &daemon.config.namespace)?),
+            None => None,
+        };
         let opened = daemon
             .config
             .drives
@@ -485,6 +555,7 @@ pub fn run_with_transport(
             .map(|d| {
                 DrivePorts::open(
                     &node,
+                    sem_node.as_ref(),
                     &daemon.config.namespace,
                     d.id,
                     event,
@@ -506,6 +577,8 @@ pub fn run_with_transport(
                     BLOCKED_RETRY.as_millis(),
                     since.elapsed().as_secs_f64()
                 );
+                drop(sem_wait);
+                drop(sem_node);
                 drop(node);
                 let until = std::time::Instant::now() + BLOCKED_RETRY;
                 while std::time::Instant::now() < until {
@@ -537,7 +610,7 @@ pub fn run_with_transport(
             daemon.config.wait,
             daemon.transport
         );
-        let end = daemon.serve(&mut ports)?;
+        let end = daemon.serve(&mut ports, sem_wait.as_ref())?;
         if let LoopEnd::Stop = end {
             let now = now_ns();
             for port in &mut ports {
@@ -550,11 +623,15 @@ pub fn run_with_transport(
                 }
             }
             drop(ports);
+            drop(sem_wait);
+            drop(sem_node);
             drop(node);
             tracing::info!("stopped; iceoryx2 resources released");
             return Ok(());
         }
         drop(ports);
+        drop(sem_wait);
+        drop(sem_node);
         drop(node);
     }
 }
@@ -595,7 +672,7 @@ impl Daemon<'_> {
         rebuild
     }
 
-    fn serve(&mut self, ports: &mut [DrivePorts]) -> Result<LoopEnd> {
+    fn serve(&mut self, ports: &mut [DrivePorts], sem: Option<&SemWait>) -> Result<LoopEnd> {
         let status_period_ns = (self.config.status_period_ms * 1e6) as u64;
         let waitset = WaitSetBuilder::new()
             .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -636,6 +713,11 @@ impl Daemon<'_> {
 
             for l in &listeners {
                 let _ = l.try_wait(|_| {});
+            }
+            if let Some(w) = sem {
+                // As above: consumed before draining, so that a sample published after
+                // this point leaves its notification pending for the wait below.
+                let _ = w.listener.try_wait(|_| {});
             }
             let mut received = 0;
             let mut more = false;
@@ -693,7 +775,7 @@ impl Daemon<'_> {
             // freeze of the daemon itself (see `excuse_own_freeze`).
             let mut planned_wake = before_wait;
             match self.config.wait {
-                WaitStrategy::Event if uds => {
+                WaitStrategy::Event | WaitStrategy::Semaphore if uds => {
                     polls.clear();
                     poll_is_listener.clear();
                     for port in ports.iter() {
@@ -724,6 +806,20 @@ impl Daemon<'_> {
                                 timeout,
                             )
                             .context("waiting for sample notifications failed")?;
+                    }
+                }
+                WaitStrategy::Semaphore => {
+                    planned_wake = deadline;
+                    match sem {
+                        Some(w) if deadline > now_ns() => {
+                            // The alarm wakes the wait at the deadline; samples wake it
+                            // through the producers' notifications.
+                            w.alarm.set(deadline);
+                            ipc::sem::blocking_wait(&w.listener)
+                                .context("waiting for sample notifications failed")?;
+                        }
+                        Some(_) => {}
+                        None => ipc::sleep_until_ns(deadline),
                     }
                 }
                 WaitStrategy::Poll => std::hint::spin_loop(),

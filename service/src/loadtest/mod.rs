@@ -36,6 +36,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
+use crate::ipc::EventTrigger;
 use crate::producer::{NotifyMode, ProducerSummary};
 use crate::transport::Transport;
 use procs::Kid;
@@ -102,18 +103,40 @@ pub struct RunSpec {
     pub subscriber: SubscriberMode,
     pub rate_hz: f64,
     pub duration_s: f64,
+    /// iceoryx2 only: the event trigger of the event-driven hops (daemon `event` wait:
+    /// `wait = { strategy = "semaphore" }` and the producer's `--event semaphore`;
+    /// subscriber `event`: the drive's semaphore estimate events). `socket` otherwise.
+    #[serde(default)]
+    pub event: EventTrigger,
 }
 
 impl RunSpec {
-    /// `iceoryx2 adaptive/adaptive 20 kHz`.
+    /// `iceoryx2 adaptive/adaptive 20 kHz`, `iceoryx2(sem) event/event 20 kHz`.
     pub fn label(&self) -> String {
         format!(
-            "{} {}/{} {}",
+            "{}{} {}/{} {}",
             self.transport,
+            if self.semaphore() { "(sem)" } else { "" },
             self.wait.name(),
             self.subscriber.name(),
             format_rate(self.rate_hz)
         )
+    }
+
+    /// Whether any hop of this run is woken by the semaphore trigger.
+    pub fn semaphore(&self) -> bool {
+        self.transport == Transport::Iceoryx2
+            && self.event == EventTrigger::Semaphore
+            && (self.wait == DaemonWait::Event || self.subscriber == SubscriberMode::Event)
+    }
+
+    /// The event trigger the daemon's and the producer's notifications use.
+    fn daemon_event(&self) -> EventTrigger {
+        if self.semaphore() && self.wait == DaemonWait::Event {
+            EventTrigger::Semaphore
+        } else {
+            EventTrigger::Socket
+        }
     }
 }
 
@@ -181,7 +204,7 @@ fn layout(spec: &RunSpec, settings: &Settings) -> [usize; 3] {
     })
 }
 
-/// CPU use over the run, percent of one core.
+/// CPU use over the run, percent of one core, and per sample.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct CpuUsage {
     pub producer_pct: f64,
@@ -189,6 +212,30 @@ pub struct CpuUsage {
     pub subscriber_pct: f64,
     /// Wall time the percentages refer to (the producer's lifetime), s.
     pub window_s: f64,
+    /// The same CPU time ÷ the samples the producer published, µs (0 without samples).
+    #[serde(default)]
+    pub producer_us_per_sample: f64,
+    #[serde(default)]
+    pub daemon_us_per_sample: f64,
+    #[serde(default)]
+    pub subscriber_us_per_sample: f64,
+}
+
+impl CpuUsage {
+    /// Fills the per-sample figures from the percentages.
+    fn per_sample(mut self, samples: u64) -> Self {
+        let per = |pct: f64| {
+            if samples > 0 {
+                pct / 100.0 * self.window_s * 1e6 / samples as f64
+            } else {
+                0.0
+            }
+        };
+        self.producer_us_per_sample = per(self.producer_pct);
+        self.daemon_us_per_sample = per(self.daemon_pct);
+        self.subscriber_us_per_sample = per(self.subscriber_pct);
+        self
+    }
 }
 
 /// What one run measured.
@@ -236,6 +283,9 @@ fn scenario_toml(rate_hz: f64, duration_s: f64) -> String {
 
 fn wait_toml(spec: &RunSpec, settings: &Settings) -> String {
     match spec.wait {
+        DaemonWait::Event if spec.daemon_event() == EventTrigger::Semaphore => {
+            "wait = { strategy = \"semaphore\" }".into()
+        }
         DaemonWait::Event => "wait = { strategy = \"event\" }".into(),
         DaemonWait::Poll => "wait = { strategy = \"poll\" }".into(),
         DaemonWait::Adaptive => {
@@ -328,8 +378,9 @@ pub fn run_one(spec: &RunSpec, settings: &Settings, index: usize) -> Result<RunR
     // Short: the uds transport puts it into abstract socket names (108 bytes at most).
     let namespace = format!("lt{}-{index}", std::process::id());
     let dir = settings.work_dir.join(format!(
-        "run-{index:02}-{}-{}-{}-{}hz",
+        "run-{index:02}-{}{}-{}-{}-{}hz",
         spec.transport,
+        if spec.semaphore() { "-sem" } else { "" },
         spec.wait.name(),
         spec.subscriber.name(),
         spec.rate_hz.round() as u64
@@ -381,6 +432,13 @@ fn run_in(spec: &RunSpec, settings: &Settings, namespace: &str, dir: &Path) -> R
         s(transport),
         s("--subscriber"),
         s(spec.subscriber.name()),
+        s("--event"),
+        s(if spec.semaphore() {
+            EventTrigger::Semaphore
+        } else {
+            EventTrigger::Socket
+        }
+        .name()),
         s("--rate"),
         s(spec.rate_hz),
         s("--wake-ahead-us"),
@@ -429,6 +487,8 @@ fn run_in(spec: &RunSpec, settings: &Settings, namespace: &str, dir: &Path) -> R
         s(20),
         s("--transport"),
         s(transport),
+        s("--event"),
+        s(spec.daemon_event().name()),
         s("--log-level"),
         s("warn"),
     ];
@@ -506,6 +566,7 @@ fn run_in(spec: &RunSpec, settings: &Settings, namespace: &str, dir: &Path) -> R
             daemon_pct: 100.0 * daemon_cpu_s / window_s,
             subscriber_pct: 100.0 * sub_cpu_s / window_s,
             window_s,
+            ..Default::default()
         },
         load_before,
         load_average(),
@@ -526,6 +587,7 @@ fn evaluate(
     let lost_samples = producer.samples.saturating_sub(daemon_in);
     let missing_at_subscriber = producer.samples.saturating_sub(subscriber.unique_samples);
     let cyclic = spec.subscriber == SubscriberMode::Cyclic;
+    let cpu = cpu.per_sample(producer.samples);
     let zero_loss = producer.samples > 0
         && subscriber.daemon.is_some()
         && lost_samples == 0
@@ -571,6 +633,8 @@ pub struct SweepResult {
     pub transport: Transport,
     pub wait: DaemonWait,
     pub subscriber: SubscriberMode,
+    #[serde(default)]
+    pub event: EventTrigger,
     /// Highest rate without loss; `None` if even the lowest lost samples.
     pub highest_zero_loss_hz: Option<f64>,
     /// The first rate that lost samples (or failed); `None` if all held.
@@ -590,6 +654,7 @@ pub fn sweep(
         transport: base.transport,
         wait: base.wait,
         subscriber: base.subscriber,
+        event: base.event,
         highest_zero_loss_hz: None,
         first_failing_hz: None,
     };
@@ -636,6 +701,7 @@ mod tests {
             subscriber: SubscriberMode::Event,
             rate_hz,
             duration_s: 1.0,
+            event: EventTrigger::Socket,
         }
     }
 
@@ -654,6 +720,29 @@ mod tests {
         let sc = pmtemp_sim::Scenario::from_toml_str(&scenario_toml(2e5, 3.0)).unwrap();
         assert_eq!(sc.sample_rate_hz(), 2e5);
         assert!(sc.duration_s() >= 3.0);
+    }
+
+    #[test]
+    fn the_semaphore_event_reaches_the_daemon_config_and_the_label() {
+        let mut sp = spec(DaemonWait::Event, 2e4);
+        sp.event = EventTrigger::Semaphore;
+        let text = config_toml("lt1-0", &sp, &settings(), [1, 1, 1]);
+        let c = crate::daemon::config::Config::from_toml_str(&text, Path::new("x.toml")).unwrap();
+        assert_eq!(c.wait, crate::daemon::config::WaitStrategy::Semaphore);
+        assert_eq!(sp.label(), "iceoryx2(sem) event/event 20 kHz");
+        assert_eq!(sp.daemon_event(), EventTrigger::Semaphore);
+        // Over sockets, or with nothing event-driven, the trigger does not apply.
+        sp.transport = Transport::Uds;
+        assert!(!sp.semaphore());
+        assert_eq!(sp.label(), "uds event/event 20 kHz");
+        sp.transport = Transport::Iceoryx2;
+        sp.wait = DaemonWait::Poll;
+        sp.subscriber = SubscriberMode::Poll;
+        assert!(!sp.semaphore());
+        // A polling daemon with an event-driven subscriber: only the subscriber's hop.
+        sp.subscriber = SubscriberMode::Event;
+        assert!(sp.semaphore());
+        assert_eq!(sp.daemon_event(), EventTrigger::Socket);
     }
 
     #[test]

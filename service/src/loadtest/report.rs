@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use super::floor::FloorReport;
 use super::stats::LatencyStats;
 use super::{DaemonWait, RunResult, SubscriberMode, SweepResult, format_rate};
+use crate::ipc::EventTrigger;
 use crate::producer::NotifyMode;
 use crate::transport::Transport;
 
@@ -74,10 +75,31 @@ pub struct Ratio {
     pub wait: DaemonWait,
     pub subscriber: SubscriberMode,
     pub rate_hz: f64,
+    /// The iceoryx2 run's event trigger.
+    #[serde(default)]
+    pub event: EventTrigger,
     pub sample_to_estimate_p99: f64,
     pub sample_to_estimate_p999: f64,
     /// `None` for the cyclic subscriber.
     pub sample_to_subscriber_p99: Option<f64>,
+}
+
+/// iceoryx2 default event ÷ semaphore event, of runs that differ only in the trigger
+/// (above 1: the semaphore is faster, or cheaper).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EventRatio {
+    pub wait: DaemonWait,
+    pub subscriber: SubscriberMode,
+    pub rate_hz: f64,
+    pub sample_to_estimate_p50: f64,
+    pub sample_to_estimate_p99: f64,
+    pub sample_to_estimate_p999: f64,
+    /// `None` for the cyclic subscriber.
+    pub sample_to_subscriber_p99: Option<f64>,
+    /// Daemon CPU µs per sample.
+    pub daemon_cpu_per_sample: f64,
+    /// Producer CPU µs per sample.
+    pub producer_cpu_per_sample: f64,
 }
 
 /// The whole load test.
@@ -88,6 +110,9 @@ pub struct Summary {
     pub started_unix_s: u64,
     pub runs: Vec<RunResult>,
     pub ratios: Vec<Ratio>,
+    /// Default event ÷ semaphore event (`--event socket,semaphore`).
+    #[serde(default)]
+    pub event_ratios: Vec<EventRatio>,
     pub sweeps: Vec<SweepResult>,
     /// Runs that could not be carried out, with the reason.
     pub failures: Vec<String>,
@@ -107,12 +132,14 @@ impl Summary {
         floor: Option<FloorReport>,
     ) -> Self {
         let ratios = ratios(&runs);
+        let event_ratios = event_ratios(&runs);
         Self {
             machine,
             command,
             started_unix_s,
             runs,
             ratios,
+            event_ratios,
             sweeps,
             failures,
             floor,
@@ -155,6 +182,11 @@ fn ratios(runs: &[RunResult]) -> Vec<Ratio> {
             wait: a.spec.wait,
             subscriber: a.spec.subscriber,
             rate_hz: a.spec.rate_hz,
+            event: if a.spec.semaphore() {
+                EventTrigger::Semaphore
+            } else {
+                EventTrigger::Socket
+            },
             sample_to_estimate_p99: ratio(ea.p99_us, eb.p99_us),
             sample_to_estimate_p999: ratio(ea.p999_us, eb.p999_us),
             sample_to_subscriber_p99: match (
@@ -164,6 +196,50 @@ fn ratios(runs: &[RunResult]) -> Vec<Ratio> {
                 (Some(x), Some(y)) => Some(ratio(x.p99_us, y.p99_us)),
                 _ => None,
             },
+        });
+    }
+    out
+}
+
+fn event_ratios(runs: &[RunResult]) -> Vec<EventRatio> {
+    let ratio = |x: f64, y: f64| if x > 0.0 { y / x } else { f64::NAN };
+    let mut out = Vec::new();
+    for sem in runs.iter().filter(|r| r.spec.semaphore()) {
+        let Some(def) = runs.iter().find(|b| {
+            b.spec.transport == Transport::Iceoryx2
+                && !b.spec.semaphore()
+                && b.spec.wait == sem.spec.wait
+                && b.spec.subscriber == sem.spec.subscriber
+                && b.spec.rate_hz == sem.spec.rate_hz
+        }) else {
+            continue;
+        };
+        let (s, d) = (
+            &sem.subscriber.sample_to_estimate,
+            &def.subscriber.sample_to_estimate,
+        );
+        out.push(EventRatio {
+            wait: sem.spec.wait,
+            subscriber: sem.spec.subscriber,
+            rate_hz: sem.spec.rate_hz,
+            sample_to_estimate_p50: ratio(s.p50_us, d.p50_us),
+            sample_to_estimate_p99: ratio(s.p99_us, d.p99_us),
+            sample_to_estimate_p999: ratio(s.p999_us, d.p999_us),
+            sample_to_subscriber_p99: match (
+                &sem.subscriber.sample_to_subscriber,
+                &def.subscriber.sample_to_subscriber,
+            ) {
+                (Some(x), Some(y)) => Some(ratio(x.p99_us, y.p99_us)),
+                _ => None,
+            },
+            daemon_cpu_per_sample: ratio(
+                sem.cpu.daemon_us_per_sample,
+                def.cpu.daemon_us_per_sample,
+            ),
+            producer_cpu_per_sample: ratio(
+                sem.cpu.producer_us_per_sample,
+                def.cpu.producer_us_per_sample,
+            ),
         });
     }
     out
@@ -294,10 +370,10 @@ pub fn markdown(s: &Summary) -> String {
         let _ = writeln!(
             m,
             "| run | samples | lost (daemon) | missing at subscriber | producer misses | \
-             achieved rate | CPU producer | CPU daemon | CPU subscriber | CPUs P,D,S | \
-             producer notify | load | verdict |"
+             achieved rate | CPU producer | CPU daemon | CPU subscriber | CPU µs/sample P,D,S | \
+             CPUs P,D,S | producer notify | load | verdict |"
         );
-        let _ = writeln!(m, "|---|{}---|---|---:|---|", "---:|".repeat(8));
+        let _ = writeln!(m, "|---|{}---:|---|---|---:|---|", "---:|".repeat(8));
         for r in &s.runs {
             let verdict = if r.sustained {
                 "zero loss"
@@ -308,8 +384,8 @@ pub fn markdown(s: &Summary) -> String {
             };
             let _ = writeln!(
                 m,
-                "| {} | {} | {} | {}{} | {} ({:.3} %) | {} | {:.1} | {:.1} | {:.1} | {},{},{} | {} | \
-                 {:.1}→{:.1} | {} |",
+                "| {} | {} | {} | {}{} | {} ({:.3} %) | {} | {:.1} | {:.1} | {:.1} | \
+                 {:.1},{:.1},{:.1} | {},{},{} | {} | {:.1}→{:.1} | {} |",
                 r.label,
                 r.producer.samples,
                 r.lost_samples,
@@ -325,6 +401,9 @@ pub fn markdown(s: &Summary) -> String {
                 r.cpu.producer_pct,
                 r.cpu.daemon_pct,
                 r.cpu.subscriber_pct,
+                r.cpu.producer_us_per_sample,
+                r.cpu.daemon_us_per_sample,
+                r.cpu.subscriber_us_per_sample,
                 r.cpus[0],
                 r.cpus[1],
                 r.cpus[2],
@@ -342,20 +421,49 @@ pub fn markdown(s: &Summary) -> String {
         );
         let _ = writeln!(
             m,
-            "| daemon wait | subscriber | rate | sample→estimate p99 | p99.9 | \
+            "| daemon wait | subscriber | iceoryx2 event | rate | sample→estimate p99 | p99.9 | \
              sample→subscriber p99 |"
         );
-        let _ = writeln!(m, "|---|---|---:|---:|---:|---:|");
+        let _ = writeln!(m, "|---|---|---|---:|---:|---:|---:|");
         for q in &s.ratios {
             let _ = writeln!(
                 m,
-                "| {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} |",
                 q.wait.name(),
                 q.subscriber.name(),
+                q.event,
                 format_rate(q.rate_hz),
                 times(q.sample_to_estimate_p99),
                 times(q.sample_to_estimate_p999),
                 q.sample_to_subscriber_p99.map_or("—".into(), times)
+            );
+        }
+    }
+    if !s.event_ratios.is_empty() {
+        let _ = writeln!(
+            m,
+            "\niceoryx2 default event ÷ semaphore event (same run otherwise; above 1: the \
+             semaphore is faster or cheaper):\n"
+        );
+        let _ = writeln!(
+            m,
+            "| daemon wait | subscriber | rate | sample→estimate p50 | p99 | p99.9 | \
+             sample→subscriber p99 | daemon CPU/sample | producer CPU/sample |"
+        );
+        let _ = writeln!(m, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
+        for q in &s.event_ratios {
+            let _ = writeln!(
+                m,
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                q.wait.name(),
+                q.subscriber.name(),
+                format_rate(q.rate_hz),
+                times(q.sample_to_estimate_p50),
+                times(q.sample_to_estimate_p99),
+                times(q.sample_to_estimate_p999),
+                q.sample_to_subscriber_p99.map_or("—".into(), times),
+                times(q.daemon_cpu_per_sample),
+                times(q.producer_cpu_per_sample)
             );
         }
     }
@@ -636,6 +744,10 @@ mod tests {
     use crate::producer::ProducerSummary;
 
     fn run(transport: Transport, p99_us: f64) -> RunResult {
+        run_with(transport, EventTrigger::Socket, p99_us)
+    }
+
+    fn run_with(transport: Transport, event: EventTrigger, p99_us: f64) -> RunResult {
         let lat = LatencyStats {
             count: 100,
             min_us: 1.0,
@@ -654,6 +766,7 @@ mod tests {
             subscriber: SubscriberMode::Event,
             rate_hz: 20_000.0,
             duration_s: 1.0,
+            event,
         };
         RunResult {
             spec,
@@ -667,7 +780,11 @@ mod tests {
                 sample_to_subscriber: Some(lat),
                 ..Default::default()
             },
-            cpu: CpuUsage::default(),
+            cpu: CpuUsage {
+                daemon_us_per_sample: p99_us,
+                producer_us_per_sample: p99_us,
+                ..Default::default()
+            },
             cpus: [1, 1, 1],
             producer_notify: Some(NotifyMode::Batch),
             lost_samples: 0,
@@ -706,6 +823,38 @@ mod tests {
                 .cdf
                 .is_empty()
         );
+    }
+
+    #[test]
+    fn the_semaphore_run_is_paired_with_the_default_event_and_with_sockets() {
+        let runs = vec![
+            run(Transport::Iceoryx2, 40.0),
+            run_with(Transport::Iceoryx2, EventTrigger::Semaphore, 10.0),
+            run(Transport::Uds, 20.0),
+        ];
+        let s = Summary::new(
+            Machine::describe(),
+            "x".into(),
+            0,
+            runs,
+            vec![],
+            vec![],
+            None,
+        );
+        assert_eq!(s.ratios.len(), 2);
+        let sem = s
+            .ratios
+            .iter()
+            .find(|r| r.event == EventTrigger::Semaphore)
+            .unwrap();
+        assert!((sem.sample_to_estimate_p99 - 2.0).abs() < 1e-12);
+        assert_eq!(s.event_ratios.len(), 1);
+        let q = &s.event_ratios[0];
+        assert!((q.sample_to_estimate_p99 - 4.0).abs() < 1e-12);
+        assert!((q.daemon_cpu_per_sample - 4.0).abs() < 1e-12);
+        let md = markdown(&s);
+        assert!(md.contains("| iceoryx2(sem) event/event 20 kHz |"), "{md}");
+        assert!(md.contains("default event ÷ semaphore event"), "{md}");
     }
 
     #[test]

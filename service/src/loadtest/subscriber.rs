@@ -37,6 +37,8 @@ pub struct SubscriberOptions {
     pub drive_id: u32,
     pub transport: Transport,
     pub mode: SubscriberMode,
+    /// Event mode over iceoryx2: which event trigger wakes it (`ipc::sem`).
+    pub event: ipc::EventTrigger,
     /// Sample period, for the adaptive mode.
     pub period_ns: u64,
     /// Adaptive mode: how early to wake before the next estimate is due.
@@ -199,6 +201,8 @@ impl StatusWatch {
 enum Source {
     Iceoryx2 {
         listener: Option<ipc::EventListener>,
+        /// Event mode with `--event semaphore` (instead of `listener`).
+        sem: Option<SemWake>,
         subscriber: ipc::EstimateSubscriber,
         _services: Vec<Box<dyn std::any::Any>>,
     },
@@ -231,6 +235,11 @@ impl Source {
     /// Event mode: blocks until an estimate is signalled (or `timeout`).
     fn wait_event(&mut self, timeout: Duration) -> Result<()> {
         match self {
+            Source::Iceoryx2 { sem: Some(w), .. } => {
+                // The semaphore's own timed wait polls; the alarm ends the wait instead.
+                w.alarm.set(now_ns() + timeout.as_nanos() as u64);
+                ipc::sem::blocking_wait(&w.listener)?;
+            }
             Source::Iceoryx2 {
                 listener: Some(l), ..
             } => {
@@ -249,6 +258,36 @@ impl Source {
             }
         }
         Ok(())
+    }
+}
+
+/// The semaphore estimate events of the drive, and the alarm that bounds each wait.
+/// Field order is drop order.
+struct SemWake {
+    alarm: ipc::sem::Alarm,
+    listener: ipc::sem::SemListener,
+    _service: ipc::sem::SemEventFactory,
+    _node: iceoryx2::node::Node<ipc::sem::SemService>,
+}
+
+impl SemWake {
+    fn open(namespace: &str, drive_id: u32) -> Result<Self> {
+        let node = ipc::sem::create_node("pmtemp-loadtest-subscriber")?;
+        let service = ipc::sem::estimate_wake_service(&node, namespace, drive_id)?;
+        let listener = ipc::sem::listener(&service)?;
+        let alarm = ipc::sem::Alarm::start(
+            "pmtemp-loadtest-subscriber-alarm",
+            ipc::sem::AlarmTarget::EstimateWake {
+                namespace: namespace.to_string(),
+                drive_id,
+            },
+        )?;
+        Ok(Self {
+            alarm,
+            listener,
+            _service: service,
+            _node: node,
+        })
     }
 }
 
@@ -283,12 +322,21 @@ pub fn run(opts: &SubscriberOptions, stop: &AtomicBool) -> Result<SubscriberRepo
             let svc = ipc::estimate_service(&node, &names.estimates)?;
             let events = ipc::event_service(&node, &names.estimate_events)?;
             let subscriber = ipc::estimate_subscriber(&svc)?;
-            let listener = match opts.mode {
-                SubscriberMode::Event => Some(ipc::listener(&events)?),
-                _ => None,
+            let event_mode = opts.mode == SubscriberMode::Event;
+            let semaphore = opts.event == ipc::EventTrigger::Semaphore;
+            let listener = if event_mode && !semaphore {
+                Some(ipc::listener(&events)?)
+            } else {
+                None
+            };
+            let sem = if event_mode && semaphore {
+                Some(SemWake::open(&opts.namespace, opts.drive_id)?)
+            } else {
+                None
             };
             Source::Iceoryx2 {
                 listener,
+                sem,
                 subscriber,
                 _services: vec![Box::new(svc), Box::new(events)],
             }

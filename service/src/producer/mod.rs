@@ -100,6 +100,8 @@ pub struct ProducerOptions {
     /// Stop after this much publish time.
     pub duration_s: Option<f64>,
     pub notify: NotifyMode,
+    /// Which iceoryx2 event the notifications use (`ipc::sem`).
+    pub event: ipc::EventTrigger,
     /// `Every`: notify once per this many samples (1: each).
     pub notify_every_samples: u32,
     /// `Interval`: at most one notification per this many ns.
@@ -146,9 +148,11 @@ pub struct ProducerSummary {
 /// The iceoryx2 ports of the producer. Field order is drop order: ports, then services,
 /// then the node (dropping them removes this producer's iceoryx2 resources).
 struct Iceoryx2Sink {
-    notifier: Option<ipc::EventNotifier>,
+    notifier: Option<ipc::sem::AnyNotifier>,
     publisher: ipc::SamplePublisher,
     _events: iceoryx2::service::port_factory::event::PortFactory<ipc::Svc>,
+    /// `--event semaphore`: the namespace's semaphore wake-up service.
+    _sem_events: Option<ipc::sem::SemEventFactory>,
     samples: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
         ipc::Svc,
         InverterSample,
@@ -157,6 +161,8 @@ struct Iceoryx2Sink {
     /// Shared by every drive this process publishes: one node per process keeps
     /// iceoryx2's node list short (the daemon looks each new publisher's node up in it).
     _node: std::rc::Rc<iceoryx2::node::Node<ipc::Svc>>,
+    /// The semaphore service type's node, shared the same way.
+    _sem_node: Option<std::rc::Rc<iceoryx2::node::Node<ipc::sem::SemService>>>,
 }
 
 /// Where the samples go.
@@ -178,20 +184,31 @@ impl Sink {
     fn open(
         opts: &ProducerOptions,
         drive_id: u32,
-        node: &mut Option<std::rc::Rc<iceoryx2::node::Node<ipc::Svc>>>,
+        nodes: &mut Nodes,
         stopped: &dyn Fn() -> bool,
     ) -> Result<Self> {
         let names = &ServiceNames::new(&opts.namespace, drive_id);
         match opts.transport {
             Transport::Iceoryx2 => {
-                let node = match node {
+                let node = match &nodes.ipc {
                     Some(n) => std::rc::Rc::clone(n),
                     None => {
                         let n = std::rc::Rc::new(ipc::create_node(&format!(
                             "pmtemp-produce-{drive_id}"
                         ))?);
-                        *node = Some(std::rc::Rc::clone(&n));
+                        nodes.ipc = Some(std::rc::Rc::clone(&n));
                         n
+                    }
+                };
+                let sem_node = match (&nodes.sem, opts.event) {
+                    (_, ipc::EventTrigger::Socket) => None,
+                    (Some(n), ipc::EventTrigger::Semaphore) => Some(std::rc::Rc::clone(n)),
+                    (None, ipc::EventTrigger::Semaphore) => {
+                        let n = std::rc::Rc::new(ipc::sem::create_node(&format!(
+                            "pmtemp-produce-{drive_id}"
+                        ))?);
+                        nodes.sem = Some(std::rc::Rc::clone(&n));
+                        Some(n)
                     }
                 };
                 let samples = ipc::sample_service(&node, &names.samples)?;
@@ -213,18 +230,25 @@ impl Sink {
                         opts.namespace
                     )
                 })?;
-                let notifier = match opts.notify {
-                    NotifyMode::Every | NotifyMode::Batch | NotifyMode::Interval => {
-                        Some(ipc::notifier(&events)?)
-                    }
-                    NotifyMode::None => None,
+                let sem_events = match &sem_node {
+                    Some(n) => Some(ipc::sem::sample_wake_service(n, &opts.namespace)?),
+                    None => None,
+                };
+                let notifier = match (opts.notify, &sem_events) {
+                    (NotifyMode::None, _) => None,
+                    (_, None) => Some(ipc::sem::AnyNotifier::Socket(ipc::notifier(&events)?)),
+                    (_, Some(sem)) => Some(ipc::sem::AnyNotifier::Semaphore(
+                        ipc::sem::notifier(sem)?,
+                    )),
                 };
                 let sink = Iceoryx2Sink {
                     notifier,
                     publisher,
                     _events: events,
+                    _sem_events: sem_events,
                     samples,
                     _node: node,
+                    _sem_node: sem_node,
                 };
                 if opts.wait_for_subscribers > 0 {
                     tracing::info!(
@@ -314,6 +338,14 @@ impl Sink {
     }
 }
 
+/// The iceoryx2 nodes of a producer process, made by the first drive's sink and shared
+/// by the others.
+#[derive(Default)]
+struct Nodes {
+    ipc: Option<std::rc::Rc<iceoryx2::node::Node<ipc::Svc>>>,
+    sem: Option<std::rc::Rc<iceoryx2::node::Node<ipc::sem::SemService>>>,
+}
+
 /// Polls `ready` every 5 ms until it holds, the wait timeout passes or `stopped`.
 fn wait_until(
     opts: &ProducerOptions,
@@ -367,10 +399,10 @@ pub fn run(
     let stopped = || stop.load(Ordering::Relaxed);
     let drives = opts.drives.max(1);
     let mut outs: Vec<DriveOut> = Vec::with_capacity(drives as usize);
-    let mut node = None;
+    let mut nodes = Nodes::default();
     for k in 0..drives {
         let drive_id = opts.drive_id + k;
-        match Sink::open(opts, drive_id, &mut node, &stopped) {
+        match Sink::open(opts, drive_id, &mut nodes, &stopped) {
             Ok(sink) => outs.push(DriveOut {
                 drive_id,
                 sink,
