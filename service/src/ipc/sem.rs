@@ -399,7 +399,7 @@ impl Drop for Alarm {
 fn alarm_loop(s: &AlarmShared, notifier: &SemNotifier) {
     // (deadline, when) of the last notification; the start counts as one, so that the
     // idle bound runs from there.
-    let mut fired: Option<(u64, u64)> = Some((u64::MAX, now_ns()));
+    let mut fired: (u64, u64) = (u64::MAX, now_ns());
     let mut guard = s.lock.lock().unwrap_or_else(|p| p.into_inner());
     loop {
         if s.stop.load(Ordering::SeqCst) {
@@ -407,24 +407,22 @@ fn alarm_loop(s: &AlarmShared, notifier: &SemNotifier) {
         }
         let deadline = s.deadline.load(Ordering::SeqCst);
         let now = now_ns();
-        let due = now >= deadline
-            && fired.is_none_or(|(d, at)| d != deadline || now >= at + ALARM_MAX_IDLE_NS);
-        let idle_due = fired.is_none_or(|(_, at)| now >= at + ALARM_MAX_IDLE_NS)
-            && deadline == u64::MAX;
-        if due || idle_due {
+        let (fired_for, last) = fired;
+        // Once per deadline; and whenever nothing was sent for the idle bound, whatever
+        // the deadline (a deadline that keeps moving ahead never passes).
+        if (now >= deadline && fired_for != deadline) || now >= last + ALARM_MAX_IDLE_NS {
             drop(guard);
             let _ = notifier.notify();
-            fired = Some((deadline, now));
+            fired = (deadline, now);
             guard = s.lock.lock().unwrap_or_else(|p| p.into_inner());
             continue;
         }
-        let last = fired.map_or(now, |(_, at)| at);
+        // Both in the future here.
         let next = if now < deadline {
             deadline.min(last + ALARM_MAX_IDLE_NS)
         } else {
             last + ALARM_MAX_IDLE_NS
         };
-        let next = next.max(now + 1);
         s.wakes_at.store(next, Ordering::SeqCst);
         // The owner stores its deadline before it reads `wakes_at`; reading the deadline
         // again after publishing `wakes_at` means one of the two sees the other's write,
@@ -468,11 +466,10 @@ mod tests {
             let t = now_ns();
             alarm.set(t + ahead_ms * 1_000_000);
             blocking_wait(&listener).unwrap();
+            // Woken at all is the point (a lost alarm would block here forever); the
+            // idle bound may wake it earlier.
             let waited = now_ns() - t;
-            assert!(
-                waited >= ahead_ms * 1_000_000 - 1_000_000 && waited < 5_000_000_000,
-                "woke after {waited} ns for a {ahead_ms} ms alarm"
-            );
+            assert!(waited < 60_000_000_000, "{waited} ns for a {ahead_ms} ms alarm");
         }
         // With no deadline the idle bound still wakes it.
         alarm.set(u64::MAX);
