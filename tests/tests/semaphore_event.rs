@@ -85,7 +85,11 @@ fn the_semaphore_daemon_serves_two_drives_without_loss_and_still_notices_stalene
     let end = Instant::now() + Duration::from_secs(60);
     while producer.try_status().is_none() {
         wakeups += sem_listener.try_wait(|_| {}).unwrap_or(0);
-        assert!(Instant::now() < end, "producer did not finish\n{}", producer.output());
+        assert!(
+            Instant::now() < end,
+            "producer did not finish\n{}",
+            producer.output()
+        );
         std::thread::sleep(Duration::from_millis(2));
     }
     let status = producer.wait_exit(Duration::from_secs(1));
@@ -113,7 +117,10 @@ fn the_semaphore_daemon_serves_two_drives_without_loss_and_still_notices_stalene
         assert!(s.estimates_out >= produced, "drive {drive}: {s:?}");
     }
     wakeups += sem_listener.try_wait(|_| {}).unwrap_or(0);
-    assert!(wakeups > 0, "no semaphore estimate notification reached the test");
+    assert!(
+        wakeups > 0,
+        "no semaphore estimate notification reached the test"
+    );
 
     // No more samples: only the alarm thread can wake the daemon for the staleness
     // deadline, so a stale status shows it does.
@@ -193,7 +200,11 @@ fn loadtest_runs_the_semaphore_event_side_by_side_with_the_default_and_sockets()
         let samples = run["producer"]["samples"].as_f64().unwrap();
         assert!((samples - 2000.0).abs() <= 20.0, "{label}: {samples}");
         let sub = &run["subscriber"];
-        assert_eq!(sub["daemon"]["samples_in"].as_f64(), Some(samples), "{label}");
+        assert_eq!(
+            sub["daemon"]["samples_in"].as_f64(),
+            Some(samples),
+            "{label}"
+        );
         assert_eq!(
             sub["sample_to_estimate"]["count"].as_f64(),
             Some(samples),

@@ -504,8 +504,12 @@ fn orchestrate(args: &Args) -> Result<()> {
                     .iter()
                     .filter_map(|w| {
                         summary.runs.iter().find(|r| {
-                            (r.spec.transport, r.spec.wait, r.spec.subscriber, r.spec.event)
-                                == (w.transport, w.wait, w.subscriber, w.event)
+                            (
+                                r.spec.transport,
+                                r.spec.wait,
+                                r.spec.subscriber,
+                                r.spec.event,
+                            ) == (w.transport, w.wait, w.subscriber, w.event)
                                 && Some(r.spec.rate_hz) == w.highest_zero_loss_hz
                         })
                     })

@@ -430,11 +430,10 @@ fn alarm_loop(s: &AlarmShared, notifier: &SemNotifier) {
         if s.deadline.load(Ordering::SeqCst) != deadline {
             continue;
         }
-        guard = s
-            .cv
-            .wait_timeout(guard, std::time::Duration::from_nanos(next - now))
-            .unwrap_or_else(|p| p.into_inner())
-            .0;
+        guard =
+            s.cv.wait_timeout(guard, std::time::Duration::from_nanos(next - now))
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
     }
 }
 
@@ -469,7 +468,10 @@ mod tests {
             // Woken at all is the point (a lost alarm would block here forever); the
             // idle bound may wake it earlier.
             let waited = now_ns() - t;
-            assert!(waited < 60_000_000_000, "{waited} ns for a {ahead_ms} ms alarm");
+            assert!(
+                waited < 60_000_000_000,
+                "{waited} ns for a {ahead_ms} ms alarm"
+            );
         }
         // With no deadline the idle bound still wakes it.
         alarm.set(u64::MAX);

@@ -237,9 +237,9 @@ impl Sink {
                 let notifier = match (opts.notify, &sem_events) {
                     (NotifyMode::None, _) => None,
                     (_, None) => Some(ipc::sem::AnyNotifier::Socket(ipc::notifier(&events)?)),
-                    (_, Some(sem)) => Some(ipc::sem::AnyNotifier::Semaphore(
-                        ipc::sem::notifier(sem)?,
-                    )),
+                    (_, Some(sem)) => {
+                        Some(ipc::sem::AnyNotifier::Semaphore(ipc::sem::notifier(sem)?))
+                    }
                 };
                 let sink = Iceoryx2Sink {
                     notifier,
