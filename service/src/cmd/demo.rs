@@ -367,7 +367,9 @@ namespace = \"{namespace}\"
 log_level = \"info\"
 staleness_timeout_ms = 50.0
 status_period_ms = 100.0
-wait = {{ strategy = \"event\" }}
+# The latency layout (docs/loadtest/RESULTS.md): event-driven, woken through iceoryx2's
+# semaphore event; the producer runs with --event semaphore.
+wait = {{ strategy = \"semaphore\" }}
 
 # Best effort: without CAP_SYS_NICE the daemon logs a warning and runs normally.
 [rt]
@@ -501,6 +503,9 @@ fn run_pipeline(
         s("0"),
         s("--scenario"),
         args.scenario.clone(),
+        // The daemon waits with `strategy = "semaphore"`.
+        s("--event"),
+        s("semaphore"),
         // The daemon and this demo must both see the first sample.
         s("--wait-for-subscribers"),
         s("2"),
