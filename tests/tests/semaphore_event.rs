@@ -148,6 +148,78 @@ fn the_semaphore_daemon_serves_two_drives_without_loss_and_still_notices_stalene
     );
 }
 
+/// The sample wake-up service has room for two listeners; a daemon killed with `kill -9`
+/// leaves its listener behind until the dead-node cleanup of the semaphore service type
+/// removes it. Two kills in a row would fill both places if that cleanup did not run,
+/// so the third daemon starting and serving a producer shows that it does.
+#[test]
+fn a_semaphore_daemon_killed_twice_with_sigkill_is_replaced_and_serves_again() {
+    let _turn = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let ns = unique_namespace("semkill");
+    let config = pmtemp_tests::write_config(
+        dir.path(),
+        &ns,
+        0,
+        "staleness_timeout_ms = 500.0\nwait = { strategy = \"semaphore\" }",
+    );
+    let start = |name: &str| {
+        Proc::pmtemp(
+            name,
+            dir.path(),
+            &[
+                "serve".into(),
+                "--config".into(),
+                config.display().to_string(),
+            ],
+        )
+    };
+    let mut obs = Observer::new(&ns, 0, false);
+    for k in 0..2 {
+        let mut d = start(&format!("daemon-{k}"));
+        obs.wait_daemon(&mut d, Duration::from_secs(20));
+        d.kill9();
+    }
+    let mut d = start("daemon-2");
+    obs.wait_daemon(&mut d, Duration::from_secs(20));
+    let mut producer = Proc::pmtemp(
+        "producer",
+        dir.path(),
+        &producer_args(
+            &ns,
+            0,
+            "demo-heatup",
+            &[
+                "--event",
+                "semaphore",
+                "--rate-hz",
+                "2000",
+                "--duration",
+                "1",
+                "--wait-for-subscribers",
+                "1",
+            ],
+        ),
+    );
+    assert!(
+        producer.wait_exit(Duration::from_secs(60)).success(),
+        "{}",
+        producer.output()
+    );
+    let produced = producer_summary(&producer)["samples"].as_u64().unwrap();
+    assert_eq!(produced, 2000);
+    let s = obs
+        .wait_status(Duration::from_secs(10), |s| s.samples_in >= produced)
+        .unwrap_or_else(|| panic!("status {:?}\n{}", obs.last_status, d.output()));
+    assert_eq!(s.samples_in, produced);
+    assert_eq!(s.samples_lost, 0, "{}", d.output());
+    assert!(
+        d.terminate(Duration::from_secs(10)).success(),
+        "{}",
+        d.output()
+    );
+}
+
 #[test]
 fn loadtest_runs_the_semaphore_event_side_by_side_with_the_default_and_sockets() {
     let _turn = serial();
