@@ -185,7 +185,11 @@ pub fn run(args: Args) -> Result<()> {
         Role::Subscriber => run_subscriber(&args),
         Role::CabinetSubscriber => run_cabinet_subscriber(&args),
         Role::Orchestrator if args.drives.is_some() || args.capacity => {
-            if args.event.iter().any(|e| *e != crate::ipc::EventTrigger::Socket) {
+            if args
+                .event
+                .iter()
+                .any(|e| *e != crate::ipc::EventTrigger::Socket)
+            {
                 bail!(
                     "--event semaphore is measured on the one-drive latency path only; the \
                      --drives/--capacity runs use iceoryx2's default event"
