@@ -94,7 +94,7 @@
 use crate::extension::{ExtensionDvq, ExtensionError, ResolvedExtension, dead_time_dvq_v};
 use crate::fusion::{FusionFilter, ProcessNoise, ThermalInputs};
 use crate::model::{CalibratedModel, ModelError, ParameterSigma};
-use crate::params::{MotorParameters, PARAMETER_SET_COUNT};
+use crate::params::PARAMETER_SET_COUNT;
 use crate::selection::{blend, select_nearest};
 use crate::sensitivity::sensitivity_with_inverses;
 use crate::voltage_error::Stencil;
@@ -730,7 +730,7 @@ impl Estimator {
 
     /// Step 1: the interval since the last sample, or the flags that end this one. A
     /// gap restarts the slew detector, the derivative and the voltage-model filters.
-    #[inline]
+    #[inline(always)]
     fn check_order(&mut self, ts: u64) -> Result<f64, u32> {
         let st = &mut self.state;
         let mut dt_s = 0.0;
@@ -766,7 +766,7 @@ impl Estimator {
 
     /// Step 2. `abs() <= limit` is false for NaN, and the limits are finite, so
     /// infinities fail too.
-    #[inline]
+    #[inline(always)]
     fn input_plausible(&self, sample: &InverterSample) -> bool {
         let current_limit = self.current_limit_a;
         let voltage_limit = self.voltage_limit_v;
@@ -781,7 +781,7 @@ impl Estimator {
     }
 
     /// The filter gains for this sample interval (recomputed only when it changes).
-    #[inline]
+    #[inline(always)]
     fn update_rates(&mut self, dt_s: f64) {
         let st = &mut self.state;
         let cfg = &self.config;
@@ -796,7 +796,7 @@ impl Estimator {
 
     /// Step 3, dynamics: the measured current's derivative over the last interval,
     /// and vq* at that interval's midpoint less the controller's delay.
-    #[inline]
+    #[inline(always)]
     fn q_axis_dynamics(&mut self, sample: &InverterSample, dt_s: f64) -> QAxisDynamics {
         let st = &mut self.state;
         let cfg = &self.config;
@@ -827,7 +827,7 @@ impl Estimator {
 
     /// Step 3, transients: a dirty derivative of the measured currents and the speed
     /// against the slew limits; `TRANSIENT` until the hold-off after the last excess.
-    #[inline]
+    #[inline(always)]
     fn detect_transient(&mut self, sample: &InverterSample, dt_s: f64) -> u32 {
         let st = &mut self.state;
         let cfg = &self.config;
@@ -869,7 +869,7 @@ impl Estimator {
 
     /// Step 4: the references when the measured currents track them (eq. 4: the
     /// calibration used them), else the measured currents.
-    #[inline]
+    #[inline(always)]
     fn operating_point(&self, sample: &InverterSample, dynamics: &QAxisDynamics) -> (f64, f64) {
         let st = &self.state;
         let tolerance = self.config.current_tracking_tolerance_a;
@@ -885,7 +885,7 @@ impl Estimator {
 
     /// The extension's terms at this operating point; `None` when the sample lacks a
     /// channel they read (the sample is then `BAD_INPUT`).
-    #[inline]
+    #[inline(always)]
     fn extension_terms(
         &self,
         sample: &InverterSample,
@@ -902,7 +902,7 @@ impl Estimator {
 
     /// Step 6: eq. (3) with the dynamic q-axis term and every table, into
     /// `out.t_magnet_per_table_c`.
-    #[inline]
+    #[inline(always)]
     fn equation_3(
         &mut self,
         omega: f64,
@@ -929,7 +929,6 @@ impl Estimator {
             far_out: false,
             extrapolation: 0.0,
             set_index,
-            parameters: *p,
             id_a,
             iq_a,
             inv_flux_beta,
@@ -985,7 +984,7 @@ impl Estimator {
 
     /// Step 7: the raw estimate among the tables by the selection mode, and its
     /// one-sigma uncertainty at this operating point (paper, Table 1).
-    #[inline]
+    #[inline(always)]
     fn select_table(
         &mut self,
         sample: &InverterSample,
@@ -1029,8 +1028,12 @@ impl Estimator {
                 sigma_pct.ra_pct = sigma_pct.ra_pct.hypot(ra_shift_pct);
             }
         }
+        // `set_index` came from `select`, so the set exists.
+        let Some(p) = self.model.parameters.by_index(set) else {
+            return (f64::NAN, f64::NAN);
+        };
         let uncertainty_c = sensitivity_with_inverses(
-            &eq3.parameters,
+            p,
             eq3.inv_flux_beta,
             eq3.inv_omega,
             eq3.id_a,
@@ -1044,7 +1047,7 @@ impl Estimator {
     /// Step 8: plausibility on the pre-filtered value. In a transient the raw value
     /// says nothing about the sample (L·di/dt beyond what two samples resolve), so it
     /// neither enters nor is judged.
-    #[inline]
+    #[inline(always)]
     fn check_plausibility(&mut self, raw_c: f64, flag_bits: u32, far_out: bool) -> u32 {
         if flag_bits & flags::TRANSIENT != 0 || far_out {
             return 0;
@@ -1066,7 +1069,7 @@ impl Estimator {
     }
 
     /// Step 9: the voltage-model low-pass, a growing-window mean at first.
-    #[inline]
+    #[inline(always)]
     fn low_pass(&mut self, raw_c: f64, uncertainty_c: f64, dt_s: f64) {
         let st = &mut self.state;
         st.filter_count = st.filter_count.saturating_add(1);
@@ -1298,9 +1301,6 @@ struct Equation3 {
     /// Largest distance beyond the axes, in range margins (speed plus current).
     extrapolation: f64,
     set_index: u8,
-    /// The parameter set of (id, iq) (a copy: 64 bytes, and the later steps borrow
-    /// the estimator mutably).
-    parameters: MotorParameters,
     id_a: f64,
     iq_a: f64,
     inv_flux_beta: f64,
