@@ -242,6 +242,19 @@ pub enum ConfigError {
         value: f64,
         reason: &'static str,
     },
+    /// A plausibility limit or range margin that is not finite or lies outside what a
+    /// drive can physically reach (see [`EstimatorConfig::PHYSICAL_LIMITS`]): such a limit
+    /// switches its check off.
+    #[error(
+        "estimator setting `{field}` = {value}: must be a finite number between {min} and \
+         {max} (a limit beyond what a drive can reach switches its plausibility check off)"
+    )]
+    OutOfRange {
+        field: &'static str,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
     #[error("the model cannot be used: {0}")]
     Model(#[from] ModelError),
     #[error("the model's extension cannot be run on this drive: {0}")]
@@ -254,7 +267,77 @@ const MAX_DURATION_S: f64 = 3600.0;
 const MAX_DELAY_SAMPLES: f64 = 2.5;
 const VQ_HISTORY: usize = 4;
 
+/// One physical bound of [`EstimatorConfig::PHYSICAL_LIMITS`]: `field` must be finite and
+/// within `min..=max`.
+#[derive(Debug, Clone, Copy)]
+pub struct PhysicalLimit {
+    pub field: &'static str,
+    pub min: f64,
+    pub max: f64,
+    value: fn(&EstimatorConfig) -> f64,
+}
+
+impl PhysicalLimit {
+    /// This limit's field in `config`.
+    pub fn value(&self, config: &EstimatorConfig) -> f64 {
+        (self.value)(config)
+    }
+}
+
 impl EstimatorConfig {
+    /// Physical bounds of the plausibility limits and range margins. A limit that is not
+    /// finite, or beyond anything a drive can reach, switches its check off, so
+    /// [`EstimatorConfig::validate`] refuses it ([`ConfigError::OutOfRange`]); the daemon
+    /// checks its configuration file against the same table.
+    pub const PHYSICAL_LIMITS: [PhysicalLimit; 7] = [
+        // A traction inverter's phase current stays well below 10 kA.
+        PhysicalLimit {
+            field: "max_abs_current_a",
+            min: 1.0,
+            max: 10_000.0,
+            value: |c| c.max_abs_current_a,
+        },
+        // DC links up to 1500 V; the voltage vector never exceeds it.
+        PhysicalLimit {
+            field: "max_abs_voltage_v",
+            min: 1.0,
+            max: 5_000.0,
+            value: |c| c.max_abs_voltage_v,
+        },
+        // 100 000 rad/s electrical: 240 000 min⁻¹ with 4 pole pairs.
+        PhysicalLimit {
+            field: "max_abs_speed_rad_s",
+            min: 1.0,
+            max: 100_000.0,
+            value: |c| c.max_abs_speed_rad_s,
+        },
+        PhysicalLimit {
+            field: "speed_range_margin_rad_s",
+            min: 0.0,
+            max: 10_000.0,
+            value: |c| c.speed_range_margin_rad_s,
+        },
+        PhysicalLimit {
+            field: "current_range_margin_a",
+            min: 0.0,
+            max: 1_000.0,
+            value: |c| c.current_range_margin_a,
+        },
+        // Absolute zero; and above SmCo's Curie temperature (800 °C) no magnet is left.
+        PhysicalLimit {
+            field: "min_plausible_temp_c",
+            min: -273.15,
+            max: 800.0,
+            value: |c| c.min_plausible_temp_c,
+        },
+        PhysicalLimit {
+            field: "max_plausible_temp_c",
+            min: -273.15,
+            max: 800.0,
+            value: |c| c.max_plausible_temp_c,
+        },
+    ];
+
     pub fn validate(&self) -> Result<(), ConfigError> {
         let setting = |field, value, reason| {
             Err(ConfigError::Setting {
@@ -338,17 +421,16 @@ impl EstimatorConfig {
                 return setting(field, value, "must not exceed 3600 s");
             }
         }
-        // Limits may be +inf ("no limit"), never NaN or negative.
-        let limits = [
-            ("speed_range_margin_rad_s", self.speed_range_margin_rad_s),
-            ("current_range_margin_a", self.current_range_margin_a),
-            ("max_abs_current_a", self.max_abs_current_a),
-            ("max_abs_voltage_v", self.max_abs_voltage_v),
-            ("max_abs_speed_rad_s", self.max_abs_speed_rad_s),
-        ];
-        for (field, value) in limits {
-            if value.is_nan() || value < 0.0 {
-                return setting(field, value, "must be zero or more (inf for no limit)");
+        // Finite and physical: `inf` or 1e9 would switch a plausibility check off.
+        for limit in Self::PHYSICAL_LIMITS {
+            let value = limit.value(self);
+            if !(value.is_finite() && (limit.min..=limit.max).contains(&value)) {
+                return Err(ConfigError::OutOfRange {
+                    field: limit.field,
+                    value,
+                    min: limit.min,
+                    max: limit.max,
+                });
             }
         }
         if self.max_abs_speed_rad_s <= self.min_speed_rad_s {

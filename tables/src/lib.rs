@@ -24,7 +24,7 @@ pub mod sensitivity;
 pub mod thermal;
 pub mod voltage_error;
 
-pub use estimator::{ConfigError, Estimator, EstimatorConfig};
+pub use estimator::{ConfigError, Estimator, EstimatorConfig, PhysicalLimit};
 pub use file::TableFileError;
 pub use model::{CalibratedModel, CreationInfo, ModelError, ParameterSigma};
 pub use params::{CurrentRegion, MotorParameters, OperatingCondition, ParameterSets};
