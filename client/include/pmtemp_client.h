@@ -55,6 +55,11 @@ extern "C" {
  * names): daemon and client are of different releases. PMTEMP_ERR_INCOMPATIBLE is then
  * left for other service settings (e.g. a service another program created). */
 #define PMTEMP_ERR_LAYOUT (-7)
+/* Every subscriber (or listener) slot of the drive's services is taken (the consumer
+ * limit of the daemon's [limits] clients): refused at once, the message names the nodes
+ * holding the slots. pmtemp_client_last_error keeps returning it while a reconnection is
+ * refused for the same reason; the client retries cheaply and gets in when a slot frees. */
+#define PMTEMP_ERR_PORT_LIMIT (-8)
 #define PMTEMP_ERR_PANIC (-99)
 
 /* pmtemp_client_config.iceoryx2_log_level: iceoryx2's own console log level (process-wide;
@@ -132,8 +137,13 @@ typedef struct pmtemp_client_config {
     uint64_t max_age_ns;              /* > 0; default 100 ms */
     uint64_t retry_interval_ns;       /* > 0; reopen absent services this often; default 100 ms */
     int32_t iceoryx2_log_level;       /* PMTEMP_LOG_*; default PMTEMP_LOG_ERROR */
-    uint32_t reserved;
+    uint32_t options;                 /* PMTEMP_OPT_* bits; default 0, unknown bits refused */
 } pmtemp_client_config;
+
+/* pmtemp_client_config.options: latest/wait_next/status never do connection work (opening
+ * services and building ports, a few milliseconds once per daemon start); call
+ * pmtemp_client_maintain outside the time-critical path instead. */
+#define PMTEMP_OPT_EXPLICIT_RECONNECT 1u
 
 #if defined(__STDC_VERSION__) && __STDC_VERSION__ >= 201112L
 _Static_assert(sizeof(pmtemp_client_config) == 40, "pmtemp_client_config layout");
@@ -185,6 +195,12 @@ _Static_assert(offsetof(pmtemp_drive_status, last_error) == 72, "pmtemp_drive_st
 /* Newest drive status (kept across reconnections), never blocks: returns 1 and fills *out,
  * 0 when none was received yet (*out untouched), or a negative code. */
 int32_t pmtemp_client_status(pmtemp_client *client, pmtemp_drive_status *out);
+
+/* The connection work latest/wait_next/status otherwise do once per retry interval, now
+ * (reopen, subscribe when a slot freed, clean up after a dead daemon); nothing while
+ * estimates arrive. For PMTEMP_OPT_EXPLICIT_RECONNECT clients: call it regularly outside
+ * the time-critical path. Returns PMTEMP_OK or a negative code. */
+int32_t pmtemp_client_maintain(pmtemp_client *client);
 
 /* Why the last attempt to reopen the services was refused: returns its PMTEMP_ERR_* code
  * and writes the message to buf (may be NULL), or PMTEMP_OK and "". */

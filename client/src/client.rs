@@ -20,8 +20,23 @@
 //!   interval, the client drops its ports and opens the services again, so that a service
 //!   that was removed underneath it and created anew is found.
 //! * When a publisher is registered but nothing arrives for longer than `max_age`, the
-//!   client asks iceoryx2 to clean up dead nodes of the service (at most once per
-//!   [`DEAD_NODE_CLEANUP_INTERVAL`]), which removes the port of a `kill -9`ed daemon.
+//!   client checks (at most once per [`DEAD_NODE_CLEANUP_INTERVAL`]) whether the
+//!   publisher's process still exists (`kill(pid, 0)`), and only if it is gone asks
+//!   iceoryx2 to clean up dead nodes of the service, which removes the port of a `kill
+//!   -9`ed daemon.
+//!
+//! # Consumer limit
+//!
+//! When every subscriber (or listener) slot is taken, [`Client::connect`] fails with
+//! [`ClientError::PortLimit`] as soon as the opened services' port counts show it, before
+//! any port is built. A client that was already waiting (connected before the daemon ran,
+//! or after a restart) keeps the opened services, reports the refusal in
+//! [`Client::last_error`] and, once per retry interval, only reads the port counts and
+//! checks that the holders' processes live; it subscribes when a slot frees (or a holder
+//! died: then iceoryx2's cleanup runs once first). The client's node runs without
+//! iceoryx2's automatic dead-node scans (on node creation, destruction and every service
+//! opening), which read and parse every node's details file: about a millisecond per node,
+//! tens of milliseconds with a full table.
 //!
 //! # Hot path
 //!
@@ -78,6 +93,15 @@ pub struct ClientConfig {
     /// operator can turn it up without a rebuild. `None` leaves the level alone, for a
     /// host program that manages iceoryx2 logging itself (the level is process-wide).
     pub iceoryx2_log_level: Option<LogLevel>,
+    /// `true` (default): [`Client::latest`], [`Client::wait_next`] and [`Client::status`]
+    /// reconnect by themselves, once per `retry_interval` while nothing arrives. Cheap
+    /// while the services are absent (one failed lookup, about 0.1 ms) or every slot is
+    /// taken (port counts only, microseconds), but the retry that finds a daemon's
+    /// services opens them and builds the ports: a few milliseconds, once per daemon
+    /// (re)start. `false`: those calls never do connection work beyond a comparison; the
+    /// host calls [`Client::maintain_connection`] where a few milliseconds do no harm
+    /// (C: `PMTEMP_OPT_EXPLICIT_RECONNECT`, `pmtemp_client_maintain`).
+    pub inline_reconnect: bool,
 }
 
 impl Default for ClientConfig {
@@ -88,6 +112,7 @@ impl Default for ClientConfig {
             retry_interval: Duration::from_millis(100),
             iceoryx2_config_file: None,
             iceoryx2_log_level: Some(LogLevel::Error),
+            inline_reconnect: true,
         }
     }
 }
@@ -277,6 +302,26 @@ struct Ports {
     status_sub: Subscriber<ipc::Service, DriveStatus, ()>,
 }
 
+/// The opened services of one drive before this client's ports exist: kept while every
+/// subscriber (or listener) slot is taken, so that waiting for a free slot costs a look at
+/// the port counts in shared memory, not an opening of three services.
+struct Services {
+    estimates: EstimateFactory,
+    events: event::PortFactory<ipc::Service>,
+    status: StatusFactory,
+    /// A dead-node cleanup found nothing to remove although a holder's pid looked gone
+    /// (a process in another pid namespace, say): not tried again on these services.
+    cleanup_futile: bool,
+}
+
+/// Which port table of a drive is full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Full {
+    Estimates,
+    Events,
+    Status,
+}
+
 struct ServiceNamesIox {
     estimates: ServiceName,
     estimate_events: ServiceName,
@@ -304,9 +349,14 @@ pub struct Client {
     names: ServiceNamesIox,
     node: Node<ipc::Service>,
     ports: Option<Ports>,
+    /// Services opened while their port tables are full (see [`Services`]).
+    waiting: Option<Services>,
     held: Held,
     next_maintenance_ns: u64,
     next_cleanup_ns: u64,
+    /// When the holders of a full table were last checked for dead processes.
+    next_holder_check_ns: u64,
+    inline_reconnect: bool,
     last_error: Option<ClientError>,
 }
 
@@ -469,7 +519,9 @@ impl Client {
                 // registry, and a planted one must not see this client at all.
                 check_registry(&iox_config)?;
                 registry_root = iox_config.global.root_path().as_str().to_string();
-                builder.config(&iox_config).create::<ipc::Service>()
+                builder
+                    .config(&without_dead_node_scans(iox_config))
+                    .create::<ipc::Service>()
             }
             None => {
                 check_registry(Config::global_config())?;
@@ -478,7 +530,9 @@ impl Client {
                     .root_path()
                     .as_str()
                     .to_string();
-                builder.create::<ipc::Service>()
+                builder
+                    .config(&without_dead_node_scans(Config::global_config().clone()))
+                    .create::<ipc::Service>()
             }
         }
         .map_err(|e| match e {
@@ -498,18 +552,22 @@ impl Client {
             names,
             node,
             ports: None,
+            waiting: None,
             held: Held::default(),
             next_maintenance_ns: 0,
             next_cleanup_ns: 0,
+            next_holder_check_ns: 0,
+            inline_reconnect: config.inline_reconnect,
             last_error: None,
         };
-        match client.open_ports() {
-            Ok(Some(ports)) => {
-                client.ports = Some(ports);
-                client.held.stats.connects += 1;
+        if let Some(services) = client.open_services(true)? {
+            match client.subscribe(services) {
+                Ok(ports) => {
+                    client.ports = Some(ports);
+                    client.held.stats.connects += 1;
+                }
+                Err((_, e)) => return Err(e),
             }
-            Ok(None) => {}
-            Err(e) => return Err(e),
         }
         client.next_maintenance_ns = monotonic_now_ns().saturating_add(client.retry_ns);
         Ok(client)
@@ -665,12 +723,32 @@ impl Client {
     }
 
     /// Reopens or cleans up when nothing arrives; does nothing more than a comparison
-    /// while estimates flow.
+    /// while estimates flow. While every slot is taken (see [`Services`]) a retry only
+    /// reads the port counts in shared memory and checks that the holders' processes
+    /// live (a `kill(pid, 0)` each), so it stays in the microseconds; the expensive work
+    /// (opening services, iceoryx2's dead-node scans, creating ports) runs only when it
+    /// can succeed: no service yet, a free slot, or a holder that died.
     fn maintain(&mut self, now_ns: u64) {
-        if now_ns < self.next_maintenance_ns {
+        if !self.inline_reconnect || now_ns < self.next_maintenance_ns {
             return;
         }
         self.next_maintenance_ns = now_ns.saturating_add(self.retry_ns);
+        self.maintenance(now_ns);
+    }
+
+    /// The connection work that [`Client::latest`], [`Client::wait_next`] and
+    /// [`Client::status`] otherwise do once per retry interval, now: reopen absent
+    /// services, subscribe when a slot freed, drop a publisher-less service, clean up
+    /// after a dead daemon. Does nothing while estimates arrive. For a client configured
+    /// with `inline_reconnect: false`, call it regularly (every `retry_interval`, say)
+    /// outside the time-critical path; it may take a few milliseconds.
+    pub fn maintain_connection(&mut self) {
+        let now_ns = monotonic_now_ns();
+        self.next_maintenance_ns = now_ns.saturating_add(self.retry_ns);
+        self.maintenance(now_ns);
+    }
+
+    fn maintenance(&mut self, now_ns: u64) {
         let quiet_ns = self
             .held
             .newest_rx_ns
@@ -678,46 +756,227 @@ impl Client {
         if quiet_ns < self.retry_ns {
             return;
         }
-        let publishers = self
-            .ports
-            .as_ref()
-            .map(|p| p.estimates.dynamic_config().number_of_publishers());
-        match publishers {
-            Some(0) => {
-                // Nobody publishes: the service may be an orphan that the daemon cannot
-                // see any more (removed and created anew). Let go of it and look again;
-                // if we were its last user, iceoryx2 removes it now.
-                self.ports = None;
-                self.reopen();
+        let Some(p) = &self.ports else {
+            match self.waiting.take() {
+                Some(services) => self.retry_waiting(services, now_ns),
+                None => self.reopen(now_ns),
             }
-            Some(_) => {
-                if quiet_ns > duration_ns(self.max_age) && now_ns >= self.next_cleanup_ns {
-                    self.next_cleanup_ns =
-                        now_ns.saturating_add(duration_ns(DEAD_NODE_CLEANUP_INTERVAL));
-                    if let Some(p) = &self.ports {
-                        let state = p.estimates.try_cleanup_dead_nodes();
-                        self.held.stats.dead_nodes_cleaned += state.cleanups;
-                    }
-                }
+            return;
+        };
+        if p.estimates.dynamic_config().number_of_publishers() == 0 {
+            // Nobody publishes: the service may be an orphan that the daemon cannot see
+            // any more (removed and created anew). Let go of it and look again; if we
+            // were its last user, iceoryx2 removes it now.
+            self.ports = None;
+            self.reopen(now_ns);
+            return;
+        }
+        if quiet_ns > duration_ns(self.max_age) && now_ns >= self.next_cleanup_ns {
+            self.next_cleanup_ns = now_ns.saturating_add(duration_ns(DEAD_NODE_CLEANUP_INTERVAL));
+            // A publisher registered but silent: a `kill -9`ed daemon, whose port only
+            // iceoryx2's dead-node cleanup removes. That scan reads every node's details
+            // (milliseconds), so it runs only when a publisher's process is gone.
+            let mut dead = false;
+            p.estimates.dynamic_config().list_publishers(|d| {
+                dead |= process_gone(&d.node_id);
+                CallbackProgression::Continue
+            });
+            if dead {
+                let state = p.estimates.try_cleanup_dead_nodes();
+                self.held.stats.dead_nodes_cleaned += state.cleanups;
             }
-            None => self.reopen(),
         }
     }
 
-    fn reopen(&mut self) {
-        match self.open_ports() {
-            Ok(Some(ports)) => {
-                self.ports = Some(ports);
-                self.held.stats.connects += 1;
-                self.last_error = None;
-            }
+    /// Opens the services and subscribes.
+    fn reopen(&mut self, now_ns: u64) {
+        match self.open_services(false) {
+            Ok(Some(services)) => self.retry_waiting(services, now_ns),
             Ok(None) => {}
             Err(e) => self.last_error = Some(e),
         }
     }
 
+    /// Subscribes to opened services, or keeps them to look again later when their port
+    /// tables are full.
+    fn retry_waiting(&mut self, services: Services, now_ns: u64) {
+        if services.estimates.dynamic_config().number_of_publishers() == 0 {
+            // The daemon went while we waited: its successor may create the services
+            // anew, which only a fresh opening finds.
+            drop(services);
+            if let Ok(Some(services)) = self.open_services(false) {
+                self.waiting = Some(services);
+            }
+            return;
+        }
+        let known_full = matches!(self.last_error, Some(ClientError::PortLimit { .. }));
+        // Whether a holder died is looked at once per cleanup interval (a `kill(pid, 0)`
+        // per slot), the port counts on every retry.
+        let check_holders = !services.cleanup_futile && now_ns >= self.next_holder_check_ns;
+        if check_holders {
+            self.next_holder_check_ns =
+                now_ns.saturating_add(duration_ns(DEAD_NODE_CLEANUP_INTERVAL));
+        }
+        if known_full
+            && self.full_table(&services).is_some()
+            && !(check_holders && holder_gone(&services))
+        {
+            // Still full of live clients: nothing to do but look again later (the
+            // refusal reported stays as it is).
+            self.waiting = Some(services);
+            return;
+        }
+        match self.subscribe(services) {
+            Ok(ports) => {
+                self.ports = Some(ports);
+                self.held.stats.connects += 1;
+                self.last_error = None;
+            }
+            Err((services, e)) => {
+                self.waiting = Some(services);
+                self.last_error = Some(e);
+            }
+        }
+    }
+
+    /// The port table of `s` that has no room for this client, if one is full.
+    fn full_table(&self, s: &Services) -> Option<Full> {
+        let e = s.estimates.dynamic_config().number_of_subscribers();
+        if e >= s.estimates.static_config().max_subscribers() {
+            return Some(Full::Estimates);
+        }
+        let l = s.events.dynamic_config().number_of_listeners();
+        if l >= s.events.static_config().max_listeners() {
+            return Some(Full::Events);
+        }
+        let st = s.status.dynamic_config().number_of_subscribers();
+        if st >= s.status.static_config().max_subscribers() {
+            return Some(Full::Status);
+        }
+        None
+    }
+
+    /// The refusal for a full table, naming its holders.
+    fn limit_error(&self, s: &Services, full: Full) -> ClientError {
+        let (service, what, (nodes, max)) = match full {
+            Full::Estimates => (
+                &self.names.estimates,
+                "subscribers",
+                subscriber_nodes(&s.estimates),
+            ),
+            Full::Status => (
+                &self.names.status,
+                "subscribers",
+                subscriber_nodes(&s.status),
+            ),
+            Full::Events => {
+                let mut nodes = Vec::new();
+                s.events.dynamic_config().list_listeners(|d| {
+                    nodes.push(d.node_id);
+                    CallbackProgression::Continue
+                });
+                (
+                    &self.names.estimate_events,
+                    "listeners",
+                    (nodes, s.events.static_config().max_listeners()),
+                )
+            }
+        };
+        ClientError::PortLimit {
+            service: service.as_str().to_string(),
+            what,
+            max,
+            holders: describe_nodes(&nodes, self.node.config()),
+        }
+    }
+
+    /// Creates this client's ports on opened services. A full table is seen from the port
+    /// counts before any port is built (iceoryx2 only finds it out after connecting to
+    /// every publisher, milliseconds later); when a holder of a full table died, its
+    /// resources are removed first (iceoryx2's dead-node cleanup), which frees its slot.
+    fn subscribe(&mut self, mut s: Services) -> Result<Ports, (Services, ClientError)> {
+        if self.full_table(&s).is_some() && !s.cleanup_futile && holder_gone(&s) {
+            let mut cleaned = s.estimates.try_cleanup_dead_nodes().cleanups;
+            cleaned += s.events.try_cleanup_dead_nodes().cleanups;
+            cleaned += s.status.try_cleanup_dead_nodes().cleanups;
+            self.held.stats.dead_nodes_cleaned += cleaned;
+            s.cleanup_futile = cleaned == 0;
+        }
+        if let Some(full) = self.full_table(&s) {
+            let e = self.limit_error(&s, full);
+            return Err((s, e));
+        }
+        let port_err = |service: &ServiceName, detail: String| ClientError::Open {
+            service: service.as_str().to_string(),
+            detail,
+        };
+        use iceoryx2::port::listener::ListenerCreateError;
+        use iceoryx2::port::subscriber::SubscriberCreateError;
+        let estimate_sub = match s
+            .estimates
+            .subscriber_builder()
+            .buffer_size(ESTIMATE_SUBSCRIBER_BUFFER.max(qos::ESTIMATE_HISTORY))
+            .history_request(qos::ESTIMATE_HISTORY)
+            .create()
+        {
+            Ok(sub) => sub,
+            Err(SubscriberCreateError::ExceedsMaxSupportedSubscribers) => {
+                let e = self.limit_error(&s, Full::Estimates);
+                return Err((s, e));
+            }
+            Err(other) => {
+                let e = port_err(&self.names.estimates, format!("subscriber: {other:?}"));
+                return Err((s, e));
+            }
+        };
+        let listener = match s.events.listener_builder().create() {
+            Ok(l) => l,
+            Err(ListenerCreateError::ExceedsMaxSupportedListeners) => {
+                drop(estimate_sub);
+                let e = self.limit_error(&s, Full::Events);
+                return Err((s, e));
+            }
+            Err(other) => {
+                drop(estimate_sub);
+                let e = port_err(&self.names.estimate_events, format!("listener: {other:?}"));
+                return Err((s, e));
+            }
+        };
+        let status_sub = match s
+            .status
+            .subscriber_builder()
+            .buffer_size(STATUS_SUBSCRIBER_BUFFER.max(qos::STATUS_HISTORY))
+            .history_request(qos::STATUS_HISTORY)
+            .create()
+        {
+            Ok(sub) => sub,
+            Err(SubscriberCreateError::ExceedsMaxSupportedSubscribers) => {
+                drop((estimate_sub, listener));
+                let e = self.limit_error(&s, Full::Status);
+                return Err((s, e));
+            }
+            Err(other) => {
+                drop((estimate_sub, listener));
+                let e = port_err(&self.names.status, format!("subscriber: {other:?}"));
+                return Err((s, e));
+            }
+        };
+        Ok(Ports {
+            estimates: s.estimates,
+            estimate_sub,
+            _events: s.events,
+            listener,
+            _status: s.status,
+            status_sub,
+        })
+    }
+
     /// Opens the three services of the drive; `Ok(None)` when they are not there yet.
-    fn open_ports(&self) -> Result<Option<Ports>, ClientError> {
+    /// With `refuse_full` (a connect, which fails rather than waits), a full subscriber
+    /// table of `estimates` is refused before the other two services are opened (each
+    /// opening costs about a millisecond), after removing the resources of a holder
+    /// whose process is gone.
+    fn open_services(&self, refuse_full: bool) -> Result<Option<Services>, ClientError> {
         let estimates = match self
             .node
             .service_builder(&self.names.estimates)
@@ -736,6 +995,30 @@ impl Client {
                 );
             }
         };
+        if refuse_full {
+            let full = |f: &EstimateFactory| {
+                f.dynamic_config().number_of_subscribers() >= f.static_config().max_subscribers()
+            };
+            if full(&estimates) {
+                let mut gone = false;
+                estimates.dynamic_config().list_subscribers(|d| {
+                    gone |= process_gone(&d.node_id);
+                    CallbackProgression::Continue
+                });
+                if gone {
+                    estimates.try_cleanup_dead_nodes();
+                }
+                if full(&estimates) {
+                    let (nodes, max) = subscriber_nodes(&estimates);
+                    return Err(ClientError::PortLimit {
+                        service: self.names.estimates.as_str().to_string(),
+                        what: "subscribers",
+                        max,
+                        holders: describe_nodes(&nodes, self.node.config()),
+                    });
+                }
+            }
+        }
         let events = match self
             .node
             .service_builder(&self.names.estimate_events)
@@ -770,62 +1053,63 @@ impl Client {
                 );
             }
         };
-        let port_err = |service: &ServiceName, detail: String| ClientError::Open {
-            service: service.as_str().to_string(),
-            detail,
-        };
-        use iceoryx2::port::listener::ListenerCreateError;
-        use iceoryx2::port::subscriber::SubscriberCreateError;
-        let subscriber_err = |service: &ServiceName,
-                              e: SubscriberCreateError,
-                              (nodes, max): (Vec<_>, usize)| {
-            match e {
-                SubscriberCreateError::ExceedsMaxSupportedSubscribers => ClientError::PortLimit {
-                    service: service.as_str().to_string(),
-                    what: "subscribers",
-                    max,
-                    holders: describe_nodes(&nodes),
-                },
-                other => port_err(service, format!("subscriber: {other:?}")),
-            }
-        };
-        let estimate_sub = estimates
-            .subscriber_builder()
-            .buffer_size(ESTIMATE_SUBSCRIBER_BUFFER.max(qos::ESTIMATE_HISTORY))
-            .history_request(qos::ESTIMATE_HISTORY)
-            .create()
-            .map_err(|e| subscriber_err(&self.names.estimates, e, subscriber_nodes(&estimates)))?;
-        let listener = events.listener_builder().create().map_err(|e| match e {
-            ListenerCreateError::ExceedsMaxSupportedListeners => {
-                let mut nodes = Vec::new();
-                events.dynamic_config().list_listeners(|d| {
-                    nodes.push(d.node_id);
-                    CallbackProgression::Continue
-                });
-                ClientError::PortLimit {
-                    service: self.names.estimate_events.as_str().to_string(),
-                    what: "listeners",
-                    max: events.static_config().max_listeners(),
-                    holders: describe_nodes(&nodes),
-                }
-            }
-            other => port_err(&self.names.estimate_events, format!("listener: {other:?}")),
-        })?;
-        let status_sub = status
-            .subscriber_builder()
-            .buffer_size(STATUS_SUBSCRIBER_BUFFER.max(qos::STATUS_HISTORY))
-            .history_request(qos::STATUS_HISTORY)
-            .create()
-            .map_err(|e| subscriber_err(&self.names.status, e, subscriber_nodes(&status)))?;
-        Ok(Some(Ports {
+        Ok(Some(Services {
             estimates,
-            estimate_sub,
-            _events: events,
-            listener,
-            _status: status,
-            status_sub,
+            events,
+            status,
+            cleanup_futile: false,
         }))
     }
+}
+
+/// `config` without iceoryx2's automatic dead-node scans (on node creation and
+/// destruction: every node of the machine; on each service opening: every node of the
+/// service). Each scan reads and parses every node's details file, about a millisecond
+/// per node: with 16 clients connected that made a refused connect take 31-72 ms and a
+/// retry block `latest()` for 15-53 ms. The client cleans up where it matters instead: a
+/// full port table whose holder's process is gone, a silent publisher whose process is
+/// gone ([`Client`]'s maintenance), and the daemon cleans up at its start.
+fn without_dead_node_scans(mut config: Config) -> Config {
+    config.global.node.cleanup_dead_nodes_on_creation = false;
+    config.global.node.cleanup_dead_nodes_on_destruction = false;
+    config.global.service.cleanup_dead_nodes_on_open = false;
+    config
+}
+
+/// Whether the process of node `id` is gone, by `kill(pid, 0)`: a cheap hint (no file is
+/// read), confirmed by iceoryx2's own dead-node check before anything is removed. A
+/// process of another user answers `EPERM`, and so counts as alive.
+fn process_gone(id: &iceoryx2::identifiers::UniqueNodeId) -> bool {
+    let Ok(pid) = id.pid::<ipc::Service>() else {
+        return false;
+    };
+    // SAFETY: signal 0 only checks that the process exists; nothing is sent.
+    let r = unsafe { libc::kill(pid.value(), 0) };
+    r == -1 && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH)
+}
+
+/// Whether a process holding a port of `s`'s services is gone (see [`process_gone`]).
+fn holder_gone(s: &Services) -> bool {
+    // A client holds one slot in each table: its estimates subscriber stands for all.
+    let mut gone = false;
+    let mut last = None;
+    s.estimates.dynamic_config().list_subscribers(|d| {
+        if last != Some(d.node_id) {
+            last = Some(d.node_id);
+            gone |= process_gone(&d.node_id);
+        }
+        CallbackProgression::Continue
+    });
+    if !gone {
+        s.events.dynamic_config().list_listeners(|d| {
+            if last != Some(d.node_id) {
+                last = Some(d.node_id);
+                gone |= process_gone(&d.node_id);
+            }
+            CallbackProgression::Continue
+        });
+    }
+    gone
 }
 
 impl Client {
@@ -835,7 +1119,7 @@ impl Client {
         pattern: MessagingPattern,
         kind: ServiceOpenKind,
         e: E,
-    ) -> Result<Option<Ports>, ClientError> {
+    ) -> Result<Option<Services>, ClientError> {
         let detail = format!("{e:?}");
         Err(match kind {
             ServiceOpenKind::Absent => return Ok(None),
@@ -867,7 +1151,7 @@ impl Client {
                 if ids.is_empty() {
                     "no node".into()
                 } else {
-                    describe_nodes(&ids)
+                    describe_nodes(&ids, self.node.config())
                 }
             }
             Ok(None) => "nobody (removed meanwhile)".into(),
@@ -876,7 +1160,6 @@ impl Client {
     }
 }
 
-/// The nodes of a service's subscribers (one entry per subscriber).
 /// The nodes of a service's subscribers (one entry per subscriber), and the service's
 /// limit.
 fn subscriber_nodes<T: std::fmt::Debug + ZeroCopySend>(
@@ -892,9 +1175,9 @@ fn subscriber_nodes<T: std::fmt::Debug + ZeroCopySend>(
 
 /// `` `name` pid N ×k, ... `` from iceoryx2's node list (the pid is part of the node id,
 /// so it is known even for a node that is no longer listed).
-fn describe_nodes(ids: &[iceoryx2::identifiers::UniqueNodeId]) -> String {
+fn describe_nodes(ids: &[iceoryx2::identifiers::UniqueNodeId], config: &Config) -> String {
     let mut names: Vec<(iceoryx2::identifiers::UniqueNodeId, String)> = Vec::new();
-    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+    let _ = Node::<ipc::Service>::list(config, |state| {
         let id = *state.node_id();
         if ids.contains(&id) {
             let name = match &state {

@@ -45,6 +45,11 @@ pub const PMTEMP_ERR_UNSAFE_REGISTRY: i32 = -6;
 /// The daemon's services carry another message layout (another `LAYOUT_VERSION` in the
 /// payload type names): daemon and client come from different releases.
 pub const PMTEMP_ERR_LAYOUT: i32 = -7;
+/// Every subscriber (or listener) slot of the drive's services is taken: this client is
+/// refused at once (never after a wait), and the message names the nodes holding the
+/// slots. `pmtemp_client_last_error` keeps returning it while a reconnection is refused
+/// for the same reason; the client retries cheaply and gets in when a slot frees.
+pub const PMTEMP_ERR_PORT_LIMIT: i32 = -8;
 /// A Rust panic was caught (a bug); the handle should be freed.
 pub const PMTEMP_ERR_PANIC: i32 = -99;
 
@@ -73,8 +78,15 @@ pub struct PmtempClientConfig {
     pub retry_interval_ns: u64,
     /// `PMTEMP_LOG_*`; default `PMTEMP_LOG_ERROR` (quiet). `IOX2_LOG_LEVEL` wins when set.
     pub iceoryx2_log_level: i32,
-    pub _reserved: u32,
+    /// Bit set of `PMTEMP_OPT_*`; default 0. Unknown bits are refused.
+    pub options: u32,
 }
+
+/// `pmtemp_client_config.options`: `latest`/`wait_next`/`status` never do connection work
+/// (opening services, building ports: a few milliseconds once per daemon start); call
+/// `pmtemp_client_maintain` outside the time-critical path instead (Rust:
+/// `ClientConfig::inline_reconnect = false`).
+pub const PMTEMP_OPT_EXPLICIT_RECONNECT: u32 = 1;
 
 /// One [`pmtemp_shared::DriveStatus`], as filled in by `pmtemp_client_status`.
 pub type PmtempDriveStatus = pmtemp_shared::DriveStatus;
@@ -114,8 +126,8 @@ fn error_code(e: &ClientError) -> i32 {
         ClientError::UnsafeRegistry { .. } => PMTEMP_ERR_UNSAFE_REGISTRY,
         ClientError::Iceoryx2Config { .. }
         | ClientError::Node { .. }
-        | ClientError::Open { .. }
-        | ClientError::PortLimit { .. } => PMTEMP_ERR_CONNECT,
+        | ClientError::Open { .. } => PMTEMP_ERR_CONNECT,
+        ClientError::PortLimit { .. } => PMTEMP_ERR_PORT_LIMIT,
     }
 }
 
@@ -222,7 +234,7 @@ fn default_client_config() -> PmtempClientConfig {
         max_age_ns: u64::try_from(d.max_age.as_nanos()).unwrap_or(u64::MAX),
         retry_interval_ns: u64::try_from(d.retry_interval.as_nanos()).unwrap_or(u64::MAX),
         iceoryx2_log_level: PMTEMP_LOG_ERROR,
-        _reserved: 0,
+        options: 0,
     }
 }
 
@@ -304,12 +316,23 @@ pub unsafe extern "C" fn pmtemp_client_connect_with(
             .unwrap_or_else(|| DEFAULT_NAMESPACE.to_string());
         // SAFETY: as above.
         let file = unsafe { c_str_arg(c.iceoryx2_config_file, "iceoryx2_config_file") }?;
+        if c.options & !PMTEMP_OPT_EXPLICIT_RECONNECT != 0 {
+            return Err((
+                PMTEMP_ERR_ARGUMENT,
+                format!(
+                    "client config: `options` is {:#x}, only PMTEMP_OPT_EXPLICIT_RECONNECT (1) \
+                     is defined",
+                    c.options
+                ),
+            ));
+        }
         let config = ClientConfig {
             namespace,
             max_age: Duration::from_nanos(c.max_age_ns),
             retry_interval: Duration::from_nanos(c.retry_interval_ns),
             iceoryx2_config_file: file.map(std::path::PathBuf::from),
             iceoryx2_log_level: log_level_from_c(c.iceoryx2_log_level)?,
+            inline_reconnect: c.options & PMTEMP_OPT_EXPLICIT_RECONNECT == 0,
         };
         let client =
             Client::connect(drive_id, &config).map_err(|e| (error_code(&e), e.to_string()))?;
@@ -347,6 +370,28 @@ pub unsafe extern "C" fn pmtemp_client_status(
             1
         }
         Ok(None) => 0,
+        Err(_) => PMTEMP_ERR_PANIC,
+    }
+}
+
+/// The connection work `latest`/`wait_next`/`status` otherwise do once per retry interval,
+/// now ([`Client::maintain_connection`]). Returns `PMTEMP_OK`, `PMTEMP_ERR_NULL` or
+/// `PMTEMP_ERR_PANIC`.
+///
+/// # Safety
+/// `client` is NULL or a live handle, not used concurrently.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn pmtemp_client_maintain(client: *mut PmtempClient) -> i32 {
+    if client.is_null() {
+        return PMTEMP_ERR_NULL;
+    }
+    let result = catch_unwind(AssertUnwindSafe(|| {
+        // SAFETY: non-NULL live handle per the contract.
+        let c = unsafe { &mut *client };
+        c.client.maintain_connection();
+    }));
+    match result {
+        Ok(()) => PMTEMP_OK,
         Err(_) => PMTEMP_ERR_PANIC,
     }
 }
@@ -893,6 +938,7 @@ mod tests {
             PMTEMP_ERR_PERMISSION,
             PMTEMP_ERR_UNSAFE_REGISTRY,
             PMTEMP_ERR_LAYOUT,
+            PMTEMP_ERR_PORT_LIMIT,
             PMTEMP_ERR_PANIC,
         ];
         for (i, a) in codes.iter().enumerate() {

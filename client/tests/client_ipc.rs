@@ -582,3 +582,70 @@ fn a_client_beyond_the_subscriber_limit_is_refused_at_once_naming_the_holders() 
     clients.pop();
     assert!(Client::connect(0, &config_patient(&ns)).is_ok());
 }
+
+/// Issue 18: a client that was waiting for the daemon and loses the race for the last
+/// slot does not stay `NoEstimator` silently: `last_error()` names the limit, `latest()`
+/// keeps answering (its retries only look at the port counts; the worst call is printed,
+/// not asserted: timing belongs in a measurement, see `cargo run --example limit_timing`),
+/// and it gets in once a slot frees.
+#[test]
+fn a_waiting_client_that_loses_the_race_for_a_slot_says_so_and_gets_in_later() {
+    let ns = unique_namespace("race");
+    let mut late = Client::connect(0, &config_patient(&ns)).expect("connects without daemon");
+    assert_eq!(late.latest(), Reading::NoEstimator);
+    let mut daemon = FakeDaemon::start(&ns, 0);
+    let mut clients: Vec<Client> = (0..pmtemp_shared::qos::ESTIMATE_MAX_SUBSCRIBERS)
+        .map(|k| {
+            Client::connect(0, &config_patient(&ns))
+                .unwrap_or_else(|e| panic!("client {k} refused: {e}"))
+        })
+        .collect();
+    let end = Instant::now() + Duration::from_secs(5);
+    let mut worst = Duration::ZERO;
+    let mut calls = 0u64;
+    while late.last_error().is_none() && Instant::now() < end {
+        let t = Instant::now();
+        assert_eq!(late.latest(), Reading::NoEstimator);
+        worst = worst.max(t.elapsed());
+        calls += 1;
+    }
+    let e = late.last_error().cloned().expect("the refusal is reported");
+    assert!(
+        matches!(
+            e,
+            ClientError::PortLimit {
+                what: "subscribers",
+                ..
+            }
+        ),
+        "{e:?}"
+    );
+    // In the refused state: every call answers, for a few retry intervals.
+    let until = Instant::now() + RETRY * 10;
+    let mut worst_full = Duration::ZERO;
+    while Instant::now() < until {
+        let t = Instant::now();
+        assert_eq!(late.latest(), Reading::NoEstimator);
+        worst_full = worst_full.max(t.elapsed());
+        calls += 1;
+    }
+    println!(
+        "refused state: {calls} latest() calls, slowest {worst:?} until the refusal, \
+         {worst_full:?} after it; last_error: {e}"
+    );
+    assert!(matches!(
+        late.last_error(),
+        Some(ClientError::PortLimit { .. })
+    ));
+    // A slot frees: the waiting client gets in and reads estimates.
+    clients.pop();
+    let end = Instant::now() + Duration::from_secs(5);
+    let mut r = late.latest();
+    while !r.is_fresh() && Instant::now() < end {
+        daemon.publish_valid(71.0);
+        std::thread::sleep(Duration::from_millis(2));
+        r = late.latest();
+    }
+    assert!(r.is_fresh(), "{r:?} {:?}", late.last_error());
+    assert!(late.last_error().is_none());
+}

@@ -442,6 +442,7 @@ fn header_status_codes_match_the_library() {
         ("PMTEMP_ERR_PERMISSION", PMTEMP_ERR_PERMISSION),
         ("PMTEMP_ERR_UNSAFE_REGISTRY", PMTEMP_ERR_UNSAFE_REGISTRY),
         ("PMTEMP_ERR_LAYOUT", PMTEMP_ERR_LAYOUT),
+        ("PMTEMP_ERR_PORT_LIMIT", PMTEMP_ERR_PORT_LIMIT),
         ("PMTEMP_ERR_PANIC", PMTEMP_ERR_PANIC),
         ("PMTEMP_LOG_TRACE", PMTEMP_LOG_TRACE),
         ("PMTEMP_LOG_DEBUG", PMTEMP_LOG_DEBUG),
@@ -507,4 +508,47 @@ fn c_error_codes_name_layout_and_settings_apart() {
     let (rc, msg) = try_connect(&settings_ns);
     assert_eq!(rc, PMTEMP_ERR_INCOMPATIBLE, "{msg}");
     assert!(msg.contains("settings this client cannot use"), "{msg}");
+}
+
+/// Issue 18: a C client beyond the subscriber limit gets `PMTEMP_ERR_PORT_LIMIT` at once,
+/// with a message naming the limit and the holders; never `PMTEMP_ERR_CONNECT`, never a
+/// handle that reads `NO_ESTIMATOR` silently.
+#[test]
+fn a_c_client_beyond_the_subscriber_limit_gets_port_limit() {
+    let ns_text = unique_namespace("ffi-limit");
+    let _daemon = FakeDaemon::start(&ns_text, 0);
+    let cfg = pmtemp_client::ClientConfig {
+        namespace: ns_text.clone(),
+        ..Default::default()
+    };
+    let _clients: Vec<pmtemp_client::Client> = (0..pmtemp_shared::qos::ESTIMATE_MAX_SUBSCRIBERS)
+        .map(|k| {
+            pmtemp_client::Client::connect(0, &cfg).unwrap_or_else(|e| panic!("client {k}: {e}"))
+        })
+        .collect();
+    let ns = CString::new(ns_text).unwrap();
+    let mut c = std::mem::MaybeUninit::<PmtempClientConfig>::uninit();
+    // SAFETY: valid out pointer; filled on PMTEMP_OK.
+    assert_eq!(
+        unsafe { pmtemp_client_config_default(c.as_mut_ptr()) },
+        PMTEMP_OK
+    );
+    // SAFETY: initialised by pmtemp_client_config_default.
+    let mut c = unsafe { c.assume_init() };
+    c.namespace_ = ns.as_ptr();
+    let mut err = [0 as c_char; 2048];
+    let mut handle = std::ptr::null_mut();
+    let started = Instant::now();
+    // SAFETY: valid pointers.
+    let rc = unsafe { pmtemp_client_connect_with(0, &c, &mut handle, err.as_mut_ptr(), err.len()) };
+    let took = started.elapsed();
+    // SAFETY: NUL-terminated by the library.
+    let text = unsafe { CStr::from_ptr(err.as_ptr()) }
+        .to_string_lossy()
+        .into_owned();
+    println!("C connect refused after {took:?} with {rc}: {text}");
+    assert_eq!(rc, PMTEMP_ERR_PORT_LIMIT, "{text}");
+    assert!(handle.is_null());
+    assert!(text.contains("maximum of 16 subscribers"), "{text}");
+    assert!(text.contains("`pmtemp-client` pid"), "{text}");
 }

@@ -267,12 +267,29 @@ fn generate() -> String {
         .event()
         .open()
         .unwrap();
+    let observer_est = node
+        .service_builder(&ServiceName::new(&names.observer_estimates).unwrap())
+        .publish_subscribe::<TemperatureEstimate>()
+        .open()
+        .unwrap();
+    let observer_status = node
+        .service_builder(&ServiceName::new(&names.observer_status).unwrap())
+        .publish_subscribe::<DriveStatus>()
+        .open()
+        .unwrap();
     let generic = |n: &str| n.replacen(&ns, "NS", 1).replacen("drive-0", "drive-N", 1);
 
     out.push_str("### Service settings\n\n");
     out.push_str(
         "Created by the daemon; open them with settings no larger than these (iceoryx2 \
-         refuses an opener that asks for more).\n\n",
+         refuses an opener that asks for more). Protection clients use `estimates`, `status` \
+         and `estimates/events`; observers (`pmtemp watch`, bridges, recorders) use \
+         `observers/estimates` and `observers/status`, which carry the same messages with a \
+         subscriber limit of their own, so an observer never takes a protection client's \
+         slot. The limits shown are the defaults: `[limits] clients` (1..=64) and \
+         `[limits] observers` (1..=16) in `pmtemp.toml` set the max subscribers (and, for \
+         clients, the listeners of `estimates/events`, at least 16, and the max nodes, at \
+         least clients + 16).\n\n",
     );
     out.push_str("| service | pattern | payload | user header | history | subscriber max buffer | max publishers | max subscribers | max nodes | safe overflow |\n");
     out.push_str("|---|---|---|---|---:|---:|---:|---:|---:|---|\n");
@@ -285,6 +302,8 @@ fn generate() -> String {
     for (name, sc) in [
         (&names.estimates, est.static_config()),
         (&names.status, status.static_config()),
+        (&names.observer_estimates, observer_est.static_config()),
+        (&names.observer_status, observer_status.static_config()),
     ] {
         let d = sc.message_type_details();
         writeln!(

@@ -351,6 +351,12 @@ pub struct ServiceNames {
     pub estimate_events: String,
     /// Event service the producer notifies on each sample, for event-driven daemons.
     pub sample_events: String,
+    /// The same estimates for observers (`pmtemp watch`, bridges, recorders), on a service
+    /// with a subscriber limit of its own ([`qos::OBSERVER_MAX_SUBSCRIBERS`] by default), so
+    /// that an observer never takes a protection client's slot on `estimates`.
+    pub observer_estimates: String,
+    /// The same status for observers (see `observer_estimates`).
+    pub observer_status: String,
 }
 
 /// Namespace used when none is configured.
@@ -365,6 +371,8 @@ impl ServiceNames {
             status: format!("{base}/status"),
             estimate_events: format!("{base}/estimates/events"),
             sample_events: format!("{base}/samples/events"),
+            observer_estimates: format!("{base}/observers/estimates"),
+            observer_status: format!("{base}/observers/status"),
         }
     }
 }
@@ -385,9 +393,21 @@ pub mod qos {
     /// machine stalls even SCHED_FIFO processes for 50-170 ms. Costs about 10 MB of
     /// shared memory per drive (the publisher preallocates every subscriber's buffer).
     pub const SAMPLE_BUFFER: usize = 8192;
-    /// Estimates and status: one daemon, many protection clients and watchers.
+    /// Estimates and status: one daemon, many protection clients. Observers (`pmtemp
+    /// watch`, bridges) have services of their own ([`OBSERVER_MAX_SUBSCRIBERS`]).
     pub const ESTIMATE_MAX_PUBLISHERS: usize = 2;
+    /// Protection clients per drive by default (the daemon's `[limits] clients`): the
+    /// subscriber slots of `estimates` and `status`, the listener slots of
+    /// `estimates/events`. A client beyond them is refused at once
+    /// (`ClientError::PortLimit`, C `PMTEMP_ERR_PORT_LIMIT`).
     pub const ESTIMATE_MAX_SUBSCRIBERS: usize = 16;
+    /// Observers per drive by default (the daemon's `[limits] observers`): subscriber
+    /// slots of `observers/estimates` and `observers/status`.
+    pub const OBSERVER_MAX_SUBSCRIBERS: usize = 4;
+    /// Largest `[limits] clients` and `[limits] observers` the daemon accepts: every slot
+    /// preallocates its share of the publisher's pool (about 0.4 MB per estimates slot).
+    pub const MAX_CLIENTS_LIMIT: usize = 64;
+    pub const MAX_OBSERVERS_LIMIT: usize = 16;
     /// Estimates a subscriber that wants every one of them (a recorder, `pmtemp
     /// loadtest`) may fall behind by: 205 ms at 20 kHz, for the same stalls as
     /// [`SAMPLE_BUFFER`]. Protection clients ask for a buffer of a few (they want the
@@ -434,6 +454,8 @@ mod tests {
         assert_eq!(a.samples, "pmtemp/drive-0/samples");
         assert_ne!(a.samples, b.samples);
         assert_ne!(a.estimates, c.estimates);
+        assert_eq!(a.observer_estimates, "pmtemp/drive-0/observers/estimates");
+        assert_ne!(a.observer_status, a.status);
     }
 
     #[test]

@@ -32,6 +32,8 @@ pub struct FakeDaemon {
     _estimates: publish_subscribe::PortFactory<ipc::Service, TemperatureEstimate, ()>,
     _events: event::PortFactory<ipc::Service>,
     _status: publish_subscribe::PortFactory<ipc::Service, DriveStatus, ()>,
+    _observer_estimates: publish_subscribe::PortFactory<ipc::Service, TemperatureEstimate, ()>,
+    _observer_status: publish_subscribe::PortFactory<ipc::Service, DriveStatus, ()>,
     _node: Node<ipc::Service>,
 }
 
@@ -79,6 +81,30 @@ impl FakeDaemon {
             .max_nodes(qos::MAX_NODES)
             .open_or_create()
             .expect("status service");
+        // The observers' services (`pmtemp watch`, bridges): the same settings with a
+        // subscriber limit of their own.
+        let observer_estimates = node
+            .service_builder(&ServiceName::new(&names.observer_estimates).unwrap())
+            .publish_subscribe::<TemperatureEstimate>()
+            .enable_safe_overflow(true)
+            .max_publishers(qos::ESTIMATE_MAX_PUBLISHERS)
+            .max_subscribers(qos::OBSERVER_MAX_SUBSCRIBERS)
+            .subscriber_max_buffer_size(qos::ESTIMATE_BUFFER)
+            .history_size(qos::ESTIMATE_HISTORY)
+            .max_nodes(qos::MAX_NODES)
+            .open_or_create()
+            .expect("observer estimates service");
+        let observer_status = node
+            .service_builder(&ServiceName::new(&names.observer_status).unwrap())
+            .publish_subscribe::<DriveStatus>()
+            .enable_safe_overflow(true)
+            .max_publishers(qos::ESTIMATE_MAX_PUBLISHERS)
+            .max_subscribers(qos::OBSERVER_MAX_SUBSCRIBERS)
+            .subscriber_max_buffer_size(qos::STATUS_BUFFER)
+            .history_size(qos::STATUS_HISTORY)
+            .max_nodes(qos::MAX_NODES)
+            .open_or_create()
+            .expect("observer status service");
         FakeDaemon {
             drive_id,
             sequence: 0,
@@ -91,6 +117,8 @@ impl FakeDaemon {
             _estimates: estimates,
             _events: events,
             _status: status,
+            _observer_estimates: observer_estimates,
+            _observer_status: observer_status,
             _node: node,
         }
     }
