@@ -649,3 +649,34 @@ fn a_waiting_client_that_loses_the_race_for_a_slot_says_so_and_gets_in_later() {
     assert!(r.is_fresh(), "{r:?} {:?}", late.last_error());
     assert!(late.last_error().is_none());
 }
+
+/// `inline_reconnect: false`: `latest()` never does connection work (a daemon that
+/// appears is not picked up by it); `maintain_connection()` does it, wherever the host
+/// calls it.
+#[test]
+fn without_inline_reconnect_only_maintain_connection_connects() {
+    let ns = unique_namespace("explicit");
+    let cfg = ClientConfig {
+        inline_reconnect: false,
+        ..config_patient(&ns)
+    };
+    let mut client = Client::connect(0, &cfg).expect("connects without daemon");
+    let mut daemon = FakeDaemon::start(&ns, 0);
+    daemon.publish_valid(70.0);
+    let end = Instant::now() + RETRY * 5;
+    while Instant::now() < end {
+        assert_eq!(client.latest(), Reading::NoEstimator);
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert!(!client.is_connected());
+    client.maintain_connection();
+    assert!(client.is_connected(), "{:?}", client.last_error());
+    let end = Instant::now() + Duration::from_secs(5);
+    let mut r = client.latest();
+    while !r.is_fresh() && Instant::now() < end {
+        daemon.publish_valid(70.0);
+        std::thread::sleep(Duration::from_millis(2));
+        r = client.latest();
+    }
+    assert!(r.is_fresh(), "{r:?}");
+}

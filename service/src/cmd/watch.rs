@@ -1,7 +1,9 @@
 //! `pmtemp watch`: live terminal view of the estimates and status of one or more drives.
 //!
-//! Opens the daemon's `estimates` and `status` services of each drive (never creates
-//! them) and redraws every `--interval-ms`: in place with ANSI escapes on a terminal, as
+//! Opens the daemon's observer services of each drive, `observers/estimates` and
+//! `observers/status` (never creates them), which carry the same estimates and status as
+//! the protection clients' services but have a subscriber limit of their own (`[limits]
+//! observers` of the daemon): a watcher never takes a protection client's slot. Redraws every `--interval-ms`: in place with ANSI escapes on a terminal, as
 //! one plain `key=value` line per drive otherwise (or with `--plain`). `--once` prints a
 //! single snapshot and exits. Freshness follows the client library: an estimate older
 //! than `--max-age-ms` is STALE, one not flagged VALID is INVALID.
@@ -10,7 +12,7 @@
 //! its services appear; a daemon that restarts is picked up again.
 
 use anyhow::Context;
-use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
@@ -88,6 +90,15 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
                     Ok(sub) => {
                         self.port = Some((factory, sub));
                         self.error = None;
+                    }
+                    Err(SubscriberCreateError::ExceedsMaxSupportedSubscribers) => {
+                        self.error = Some(format!(
+                            "all {} observer slots of {} are taken (by other watchers or \
+                             bridges); stop one, or raise `[limits] observers` of the daemon \
+                             (protection clients are not affected)",
+                            factory.static_config().max_subscribers(),
+                            self.name.as_str()
+                        ))
                     }
                     Err(e) => self.error = Some(format!("cannot subscribe: {e:?}")),
                 },
@@ -358,8 +369,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let names = ServiceNames::new(&args.namespace, drive_id);
         drives.push(DriveView {
             drive_id,
-            estimates: Feed::new(&names.estimates)?,
-            status: Feed::new(&names.status)?,
+            estimates: Feed::new(&names.observer_estimates)?,
+            status: Feed::new(&names.observer_status)?,
         });
     }
     let max_age_ns = args.max_age_ms.saturating_mul(1_000_000);
@@ -393,6 +404,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .filter(|d| d.estimates.newest.is_none())
             .map(|d| d.drive_id.to_string())
             .collect();
+        // A watcher refused for the observer limit says so, not "is the daemon running".
+        if let Some(refused) = drives
+            .iter()
+            .filter(|d| d.estimates.newest.is_none())
+            .find_map(|d| d.estimates.error.clone())
+        {
+            anyhow::bail!(
+                "no estimate from drive(s) {}: {refused}",
+                missing.join(", ")
+            );
+        }
         anyhow::ensure!(
             missing.is_empty(),
             "no estimate from drive(s) {} within {} ms; is `pmtemp serve` running with \

@@ -135,6 +135,10 @@ pub struct Config {
     pub wait: WaitStrategy,
     #[serde(default)]
     pub rt: RtOptions,
+    /// Consumer slots per drive: protection clients, and observers on services of their
+    /// own.
+    #[serde(default)]
+    pub limits: super::limits::Limits,
     pub drives: Vec<DriveConfig>,
 }
 
@@ -259,6 +263,7 @@ impl Config {
             ));
         }
         self.rt.validate()?;
+        self.limits.validate()?;
         if self.drives.is_empty() {
             return Err("drives: configure at least one [[drives]] entry".into());
         }
@@ -293,48 +298,14 @@ impl Config {
     }
 }
 
-/// Physical bounds of the estimator's plausibility limits and range margins, checked
-/// here because `EstimatorConfig::validate` (in `pmtemp-tables`) takes `inf` as "no
-/// limit": a limit that is infinite, or beyond anything a drive can reach, switches its
-/// check off, and a protection input must not run without it. (key, value, min, max).
-fn estimator_limits(e: &EstimatorConfig) -> [(&'static str, f64, f64, f64); 7] {
-    [
-        // A traction inverter's phase current stays well below 10 kA.
-        ("max_abs_current_a", e.max_abs_current_a, 1.0, 10_000.0),
-        // DC links up to 1500 V; the voltage vector never exceeds it.
-        ("max_abs_voltage_v", e.max_abs_voltage_v, 1.0, 5_000.0),
-        // 100 000 rad/s electrical: 240 000 min⁻¹ with 4 pole pairs.
-        ("max_abs_speed_rad_s", e.max_abs_speed_rad_s, 1.0, 100_000.0),
-        (
-            "speed_range_margin_rad_s",
-            e.speed_range_margin_rad_s,
-            0.0,
-            10_000.0,
-        ),
-        (
-            "current_range_margin_a",
-            e.current_range_margin_a,
-            0.0,
-            1_000.0,
-        ),
-        // Absolute zero; and above SmCo's Curie temperature (800 °C) no magnet is left.
-        (
-            "min_plausible_temp_c",
-            e.min_plausible_temp_c,
-            -273.15,
-            800.0,
-        ),
-        (
-            "max_plausible_temp_c",
-            e.max_plausible_temp_c,
-            -273.15,
-            800.0,
-        ),
-    ]
-}
-
+/// Physical bounds of the estimator's plausibility limits and range margins
+/// (`EstimatorConfig::PHYSICAL_LIMITS`, which `EstimatorConfig::validate` also applies),
+/// checked here too so that the error names the file's key: a limit that is infinite, or
+/// beyond anything a drive can reach, switches its check off, and a protection input must
+/// not run without it.
 fn check_estimator_limits(prefix: &str, e: &EstimatorConfig) -> Result<(), String> {
-    for (key, value, min, max) in estimator_limits(e) {
+    for limit in EstimatorConfig::PHYSICAL_LIMITS {
+        let (key, value, min, max) = (limit.field, limit.value(e), limit.min, limit.max);
         if !(value.is_finite() && (min..=max).contains(&value)) {
             return Err(format!(
                 "{prefix}.{key} = {value}: must be a finite number between {min} and {max} \

@@ -21,6 +21,7 @@
 pub mod builtin;
 pub mod config;
 pub mod drive;
+pub mod limits;
 pub mod logging;
 pub mod wait;
 
@@ -106,6 +107,8 @@ enum EstimateOutput {
     Iceoryx2 {
         publisher: ipc::EstimatePublisher,
         events: ipc::EventNotifier,
+        /// The same estimates for observers (`pmtemp watch`, bridges).
+        observer: ipc::EstimatePublisher,
         /// After the ports that belong to it (drop order); watched for a full subscriber
         /// table, which refuses further clients.
         service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
@@ -125,11 +128,22 @@ struct DrivePorts {
     input: SampleInput,
     output: EstimateOutput,
     status: ipc::StatusPublisher,
+    observer_status: ipc::StatusPublisher,
+    /// Watched for a full subscriber table, as `EstimateOutput::Iceoryx2::service`.
+    observer_estimates: Option<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+            Svc,
+            TemperatureEstimate,
+            (),
+        >,
+    >,
     _services: Vec<Box<dyn std::any::Any>>,
     publish_errors: u64,
+    observer_errors: u64,
     /// The producer's schedule, followed for the adaptive wait strategy.
     cadence: Option<wait::Cadence>,
     estimates_full: bool,
+    observers_full: bool,
 }
 
 impl DrivePorts {
@@ -139,17 +153,25 @@ impl DrivePorts {
         id: u32,
         event: bool,
         transport: Transport,
+        limits: &limits::Limits,
     ) -> Result<Self> {
         let names = ServiceNames::new(namespace, id);
-        let status = ipc::status_service(node, &names.status)?;
+        let status = limits::status_service(node, &names.status, limits)?;
         let status_publisher = ipc::status_publisher(&status)?;
+        let observer_status =
+            limits::observer_status_service(node, &names.observer_status, limits)?;
+        let observer_status_publisher = ipc::status_publisher(&observer_status)?;
         let mut services: Vec<Box<dyn std::any::Any>> = Vec::new();
+        let mut observer_estimates = None;
         let (input, output) = match transport {
             Transport::Iceoryx2 => {
                 let samples = ipc::sample_service(node, &names.samples)?;
                 let sample_events = ipc::event_service(node, &names.sample_events)?;
-                let estimates = ipc::estimate_service(node, &names.estimates)?;
-                let estimate_events = ipc::event_service(node, &names.estimate_events)?;
+                let estimates = limits::estimate_service(node, &names.estimates, limits)?;
+                let estimate_events =
+                    limits::estimate_event_service(node, &names.estimate_events, limits)?;
+                let observers =
+                    limits::observer_estimate_service(node, &names.observer_estimates, limits)?;
                 let input = SampleInput::Iceoryx2 {
                     subscriber: ipc::sample_subscriber(&samples)?,
                     listener: if event {
@@ -161,8 +183,10 @@ impl DrivePorts {
                 let output = EstimateOutput::Iceoryx2 {
                     publisher: ipc::estimate_publisher(&estimates)?,
                     events: ipc::notifier(&estimate_events)?,
+                    observer: ipc::estimate_publisher(&observers)?,
                     service: estimates,
                 };
+                observer_estimates = Some(observers);
                 services.push(Box::new(samples));
                 services.push(Box::new(sample_events));
                 services.push(Box::new(estimate_events));
@@ -179,57 +203,61 @@ impl DrivePorts {
             }
         };
         services.push(Box::new(status));
+        services.push(Box::new(observer_status));
         Ok(Self {
             id,
             input,
             output,
             status: status_publisher,
+            observer_status: observer_status_publisher,
+            observer_estimates,
             _services: services,
             publish_errors: 0,
+            observer_errors: 0,
             cadence: None,
             estimates_full: false,
+            observers_full: false,
         })
     }
 
     /// Logs when the estimates service's subscriber table fills up (from then on every
     /// further client is refused, and only the client learns it otherwise) and when it
-    /// has room again.
+    /// has room again; the same for the observers' service.
     fn watch_subscriber_limit(&mut self) {
-        let EstimateOutput::Iceoryx2 { service, .. } = &self.output else {
-            return;
-        };
-        let dynamic = service.dynamic_config();
-        let max = service.static_config().max_subscribers();
-        let n = dynamic.number_of_subscribers();
-        let full = n >= max;
-        if full && !self.estimates_full {
-            let mut nodes = Vec::new();
-            dynamic.list_subscribers(|d| {
-                nodes.push(d.node_id);
-                CallbackProgression::Continue
-            });
-            let holders: Vec<String> = nodes.iter().map(ipc::describe_node).collect();
-            tracing::warn!(
-                "drive {}: {} has all {max} subscriber slots taken ({}): further clients are \
-                 refused until one leaves",
-                self.id,
-                service.name().as_str(),
-                holders.join(", ")
-            );
-        } else if !full && self.estimates_full {
-            tracing::info!(
-                "drive {}: {} has room for clients again ({n} of {max} subscribers)",
-                self.id,
-                service.name().as_str()
-            );
+        if let EstimateOutput::Iceoryx2 { service, .. } = &self.output {
+            self.estimates_full =
+                log_subscriber_limit(self.id, service, "clients", self.estimates_full);
         }
-        self.estimates_full = full;
+        if let Some(service) = &self.observer_estimates {
+            self.observers_full =
+                log_subscriber_limit(self.id, service, "observers", self.observers_full);
+        }
     }
 
     fn publish_estimate(&mut self, pipeline: &mut Pipeline, mut e: TemperatureEstimate) {
         e.publish_timestamp_ns = now_ns();
         let result = match &mut self.output {
-            EstimateOutput::Iceoryx2 { publisher, .. } => ipc::publish(publisher, e),
+            EstimateOutput::Iceoryx2 {
+                publisher,
+                observer,
+                ..
+            } => {
+                // Observers after the protection clients; an observer problem is only
+                // logged (it must not make the protection output look failed).
+                let result = ipc::publish(publisher, e);
+                if let Err(err) = ipc::publish(observer, e) {
+                    self.observer_errors += 1;
+                    if self.observer_errors == 1 || self.observer_errors.is_multiple_of(10_000) {
+                        tracing::warn!(
+                            "drive {}: cannot publish estimate to observers ({} failures): \
+                             {err:#}",
+                            self.id,
+                            self.observer_errors
+                        );
+                    }
+                }
+                result
+            }
             // A subscriber whose buffer is full misses this estimate and sees the gap in
             // the sequence numbers, as with iceoryx2's safe overflow.
             EstimateOutput::Uds(hub) => hub.publish(&e).map(|_| ()).map_err(Into::into),
@@ -365,10 +393,55 @@ impl DrivePorts {
     }
 
     fn publish_status(&mut self, pipeline: &Pipeline, now: u64) {
-        if let Err(err) = ipc::publish(&self.status, pipeline.status(now)) {
+        let status = pipeline.status(now);
+        if let Err(err) = ipc::publish(&self.status, status) {
             tracing::error!("drive {}: cannot publish status: {err:#}", self.id);
         }
+        if let Err(err) = ipc::publish(&self.observer_status, status) {
+            tracing::warn!(
+                "drive {}: cannot publish status to observers: {err:#}",
+                self.id
+            );
+        }
     }
+}
+
+/// Logs a subscriber table of `service` (whose consumers are `who`) that filled up
+/// (`was_full` false, now full) or has room again; returns whether it is full.
+fn log_subscriber_limit(
+    drive: u32,
+    service: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        Svc,
+        TemperatureEstimate,
+        (),
+    >,
+    who: &str,
+    was_full: bool,
+) -> bool {
+    let dynamic = service.dynamic_config();
+    let max = service.static_config().max_subscribers();
+    let n = dynamic.number_of_subscribers();
+    let full = n >= max;
+    if full && !was_full {
+        let mut nodes = Vec::new();
+        dynamic.list_subscribers(|d| {
+            nodes.push(d.node_id);
+            CallbackProgression::Continue
+        });
+        let holders: Vec<String> = nodes.iter().map(ipc::describe_node).collect();
+        tracing::warn!(
+            "drive {drive}: {} has all {max} subscriber slots taken ({}): further {who} are \
+             refused until one leaves (limits.{who} in the configuration)",
+            service.name().as_str(),
+            holders.join(", ")
+        );
+    } else if !full && was_full {
+        tracing::info!(
+            "drive {drive}: {} has room for {who} again ({n} of {max} subscribers)",
+            service.name().as_str()
+        );
+    }
+    full
 }
 
 fn pollfd(fd: std::os::fd::RawFd) -> libc::pollfd {
@@ -489,6 +562,7 @@ pub fn run_with_transport(
                     d.id,
                     event,
                     daemon.transport,
+                    &daemon.config.limits,
                 )
             })
             .collect::<Result<Vec<_>>>();
@@ -567,7 +641,7 @@ impl Daemon<'_> {
             let loaded = config::load_drives(&c, &self.config_path)?;
             Ok((c, loaded))
         });
-        let (new_config, loaded) = match result {
+        let (mut new_config, loaded) = match result {
             Ok(v) => v,
             Err(e) => {
                 tracing::error!("reload refused, keeping the running configuration: {e}");
@@ -581,6 +655,13 @@ impl Daemon<'_> {
         };
         if new_config.rt != self.config.rt {
             tracing::warn!("rt settings changed; they take effect at the next restart");
+        }
+        if new_config.limits != self.config.limits {
+            tracing::warn!(
+                "limits changed; they take effect at the next restart (iceoryx2 keeps a \
+                 service's limits while anybody holds it), the running ones stay"
+            );
+            new_config.limits = self.config.limits;
         }
         if let Err(e) = self.log.set_level(new_config.log_level.as_str()) {
             tracing::warn!("{e}");

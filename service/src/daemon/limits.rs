@@ -1,0 +1,308 @@
+//! Consumer limits of the daemon's output services (`[limits]` in `pmtemp.toml`).
+//!
+//! Protection clients subscribe to `estimates` and `status` and listen on
+//! `estimates/events`: `[limits] clients` slots each (default
+//! [`qos::ESTIMATE_MAX_SUBSCRIBERS`]). Observers (`pmtemp watch`, bridges, recorders) read
+//! the same estimates and status from `observers/estimates` and `observers/status`, with
+//! `[limits] observers` slots (default [`qos::OBSERVER_MAX_SUBSCRIBERS`]), so that an
+//! observer never takes a protection client's place.
+//!
+//! The services are built here with the configured limits and otherwise exactly the
+//! settings of [`crate::ipc`] (which uses the defaults). A service that exists with too
+//! few slots for the configured limit is [`ipc::ServiceBlocked`] (the daemon names its
+//! holders and waits); one with more than configured is used, with a warning: iceoryx2
+//! keeps a service's limits for as long as anybody holds it.
+
+use anyhow::Result;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use pmtemp_shared::{DriveStatus, TemperatureEstimate, qos};
+use serde::{Deserialize, Serialize};
+
+use crate::ipc::{self, Svc};
+
+/// `[limits]`: consumer slots per drive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Limits {
+    /// Protection clients per drive (1..=64, default 16).
+    pub clients: usize,
+    /// Observers per drive: `pmtemp watch`, bridges, recorders (1..=16, default 4).
+    pub observers: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            clients: qos::ESTIMATE_MAX_SUBSCRIBERS,
+            observers: qos::OBSERVER_MAX_SUBSCRIBERS,
+        }
+    }
+}
+
+impl Limits {
+    pub fn validate(&self) -> Result<(), String> {
+        if !(1..=qos::MAX_CLIENTS_LIMIT).contains(&self.clients) {
+            return Err(format!(
+                "limits.clients = {}: must be between 1 and {} (protection clients per drive)",
+                self.clients,
+                qos::MAX_CLIENTS_LIMIT
+            ));
+        }
+        if !(1..=qos::MAX_OBSERVERS_LIMIT).contains(&self.observers) {
+            return Err(format!(
+                "limits.observers = {}: must be between 1 and {} (pmtemp watch, bridges and \
+                 recorders per drive)",
+                self.observers,
+                qos::MAX_OBSERVERS_LIMIT
+            ));
+        }
+        Ok(())
+    }
+
+    /// Nodes a client-facing service admits: every client, the daemon, and room for
+    /// tools (a node holds a service even before it has a port).
+    fn client_nodes(&self) -> usize {
+        qos::MAX_NODES.max(self.clients + 16)
+    }
+
+    fn observer_nodes(&self) -> usize {
+        qos::MAX_NODES.max(self.observers + 16)
+    }
+}
+
+fn service_name(name: &str) -> Result<ServiceName> {
+    ServiceName::new(name).map_err(|e| anyhow::anyhow!("invalid service name `{name}`: {e:?}"))
+}
+
+fn blocked(name: &str, pattern: MessagingPattern, detail: &dyn std::fmt::Debug) -> anyhow::Error {
+    ipc::ServiceBlocked {
+        service: name.to_string(),
+        detail: format!("{detail:?}"),
+        holders: ipc::service_holders(name, pattern),
+    }
+    .into()
+}
+
+fn pubsub_error(
+    name: &str,
+    e: iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
+) -> anyhow::Error {
+    use iceoryx2::service::builder::publish_subscribe::{
+        PublishSubscribeOpenError as Open, PublishSubscribeOpenOrCreateError as OpenOrCreate,
+    };
+    match e {
+        OpenOrCreate::PublishSubscribeOpenError(
+            Open::IncompatibleAttributes
+            | Open::DoesNotSupportRequestedMinBufferSize
+            | Open::DoesNotSupportRequestedMinHistorySize
+            | Open::DoesNotSupportRequestedMinSubscriberBorrowedSamples
+            | Open::DoesNotSupportRequestedAmountOfPublishers
+            | Open::DoesNotSupportRequestedAmountOfSubscribers
+            | Open::DoesNotSupportRequestedAmountOfNodes
+            | Open::IncompatibleOverflowBehavior
+            | Open::ExceedsMaxNumberOfNodes,
+        ) => blocked(name, MessagingPattern::PublishSubscribe, &e),
+        OpenOrCreate::PublishSubscribeOpenError(Open::IncompatibleTypes) => anyhow::anyhow!(
+            "iceoryx2 service `{name}` carries another message type than this build's \
+             (pmtemp message layout version {}): it was created by a pmtemp process of \
+             another release, or by another program; stop it and run every pmtemp process \
+             (producer, daemon, clients) from the same release ({e})",
+            pmtemp_shared::LAYOUT_VERSION
+        ),
+        e => anyhow::Error::new(e).context(format!(
+            "cannot open iceoryx2 service `{name}`: another process may have created it with \
+             other settings or message layout (mixed pmtemp versions?), or it was left behind \
+             by a process of another user"
+        )),
+    }
+}
+
+/// Warns when an existing service has more slots than configured (iceoryx2 keeps the
+/// limits of its creator until nobody holds it any more).
+fn note_more_slots(name: &str, what: &str, have: usize, configured: usize) {
+    if have > configured {
+        tracing::warn!(
+            "{name} exists with {have} {what} slots, more than the configured {configured} \
+             (created by an earlier daemon with other [limits]); the configured value takes \
+             effect once every consumer has let go of it and the daemon restarts"
+        );
+    }
+}
+
+fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
+    node: &Node<Svc>,
+    name: &str,
+    subscribers: usize,
+    nodes: usize,
+    buffer: usize,
+    history: usize,
+) -> Result<PubSubFactory<Svc, T, ()>> {
+    let f = node
+        .service_builder(&service_name(name)?)
+        .publish_subscribe::<T>()
+        .enable_safe_overflow(true)
+        .max_publishers(qos::ESTIMATE_MAX_PUBLISHERS)
+        .max_subscribers(subscribers)
+        .subscriber_max_buffer_size(buffer)
+        .history_size(history)
+        .max_nodes(nodes)
+        .open_or_create()
+        .map_err(|e| pubsub_error(name, e))?;
+    note_more_slots(
+        name,
+        "subscriber",
+        f.static_config().max_subscribers(),
+        subscribers,
+    );
+    Ok(f)
+}
+
+/// The estimates service of protection clients.
+pub fn estimate_service(
+    node: &Node<Svc>,
+    name: &str,
+    limits: &Limits,
+) -> Result<PubSubFactory<Svc, TemperatureEstimate, ()>> {
+    pubsub(
+        node,
+        name,
+        limits.clients,
+        limits.client_nodes(),
+        qos::ESTIMATE_BUFFER,
+        qos::ESTIMATE_HISTORY,
+    )
+}
+
+/// The status service of protection clients.
+pub fn status_service(
+    node: &Node<Svc>,
+    name: &str,
+    limits: &Limits,
+) -> Result<PubSubFactory<Svc, DriveStatus, ()>> {
+    pubsub(
+        node,
+        name,
+        limits.clients,
+        limits.client_nodes(),
+        qos::STATUS_BUFFER,
+        qos::STATUS_HISTORY,
+    )
+}
+
+/// The observers' estimates service (every estimate, as on `estimates`).
+pub fn observer_estimate_service(
+    node: &Node<Svc>,
+    name: &str,
+    limits: &Limits,
+) -> Result<PubSubFactory<Svc, TemperatureEstimate, ()>> {
+    pubsub(
+        node,
+        name,
+        limits.observers,
+        limits.observer_nodes(),
+        qos::ESTIMATE_BUFFER,
+        qos::ESTIMATE_HISTORY,
+    )
+}
+
+/// The observers' status service.
+pub fn observer_status_service(
+    node: &Node<Svc>,
+    name: &str,
+    limits: &Limits,
+) -> Result<PubSubFactory<Svc, DriveStatus, ()>> {
+    pubsub(
+        node,
+        name,
+        limits.observers,
+        limits.observer_nodes(),
+        qos::STATUS_BUFFER,
+        qos::STATUS_HISTORY,
+    )
+}
+
+/// The `estimates/events` service, with a listener slot per protection client (at least
+/// [`qos::EVENT_MAX_LISTENERS`], which the tools ask for).
+pub fn estimate_event_service(
+    node: &Node<Svc>,
+    name: &str,
+    limits: &Limits,
+) -> Result<EventFactory<Svc>> {
+    let listeners = limits.clients.max(qos::EVENT_MAX_LISTENERS);
+    let f =
+        node.service_builder(&service_name(name)?)
+            .event()
+            .max_notifiers(qos::EVENT_MAX_NOTIFIERS)
+            .max_listeners(listeners)
+            .max_nodes(qos::EVENT_MAX_NODES.max(limits.client_nodes()))
+            .open_or_create()
+            .map_err(|e| {
+                use iceoryx2::service::builder::event::{
+                    EventOpenError as Open, EventOpenOrCreateError as OpenOrCreate,
+                };
+                match e {
+                    OpenOrCreate::EventOpenError(
+                        Open::IncompatibleAttributes
+                        | Open::DoesNotSupportRequestedAmountOfNotifiers
+                        | Open::DoesNotSupportRequestedAmountOfListeners
+                        | Open::DoesNotSupportRequestedMaxEventId
+                        | Open::DoesNotSupportRequestedAmountOfNodes
+                        | Open::ExceedsMaxNumberOfNodes,
+                    ) => blocked(name, MessagingPattern::Event, &e),
+                    e => anyhow::Error::new(e)
+                        .context(format!("cannot open iceoryx2 service `{name}`")),
+                }
+            })?;
+    note_more_slots(
+        name,
+        "listener",
+        f.static_config().max_listeners(),
+        listeners,
+    );
+    Ok(f)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn limits_have_ranges_naming_the_key() {
+        assert!(Limits::default().validate().is_ok());
+        for (limits, key) in [
+            (
+                Limits {
+                    clients: 0,
+                    ..Default::default()
+                },
+                "limits.clients = 0",
+            ),
+            (
+                Limits {
+                    clients: 65,
+                    ..Default::default()
+                },
+                "limits.clients = 65",
+            ),
+            (
+                Limits {
+                    observers: 0,
+                    ..Default::default()
+                },
+                "limits.observers = 0",
+            ),
+            (
+                Limits {
+                    observers: 17,
+                    ..Default::default()
+                },
+                "limits.observers = 17",
+            ),
+        ] {
+            let e = limits.validate().unwrap_err();
+            assert!(e.starts_with(key) && e.contains("between 1 and"), "{e}");
+        }
+    }
+}
