@@ -166,8 +166,9 @@ pub enum ClientError {
     /// nodes (name and pid) that hold them.
     #[error(
         "service {service} already has its maximum of {max} {what} ({holders}); this client \
-         is refused. Stop a client or watcher that is not needed (listed above by node and \
-         pid), or raise the limit in pmtemp_shared::qos and rebuild every pmtemp program"
+         is refused. Stop a client that is not needed (listed above by node and pid), or \
+         raise the daemon's `[limits] clients` (pmtemp.toml; observers such as `pmtemp watch` \
+         have slots of their own)"
     )]
     PortLimit {
         service: String,
