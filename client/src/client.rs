@@ -859,35 +859,33 @@ impl Client {
 
     /// The refusal for a full table, naming its holders.
     fn limit_error(&self, s: &Services, full: Full) -> ClientError {
-        let (service, what, (nodes, max)) = match full {
-            Full::Estimates => (
-                &self.names.estimates,
-                "subscribers",
-                subscriber_nodes(&s.estimates),
-            ),
-            Full::Status => (
-                &self.names.status,
-                "subscribers",
-                subscriber_nodes(&s.status),
-            ),
+        let (service, what, max, holders) = match full {
+            Full::Estimates => {
+                let (nodes, max) = subscriber_nodes(&s.estimates);
+                let holders = describe_service_nodes(&nodes, &s.estimates);
+                (&self.names.estimates, "subscribers", max, holders)
+            }
+            Full::Status => {
+                let (nodes, max) = subscriber_nodes(&s.status);
+                let holders = describe_service_nodes(&nodes, &s.status);
+                (&self.names.status, "subscribers", max, holders)
+            }
             Full::Events => {
                 let mut nodes = Vec::new();
                 s.events.dynamic_config().list_listeners(|d| {
                     nodes.push(d.node_id);
                     CallbackProgression::Continue
                 });
-                (
-                    &self.names.estimate_events,
-                    "listeners",
-                    (nodes, s.events.static_config().max_listeners()),
-                )
+                let holders = describe_service_nodes(&nodes, &s.events);
+                let max = s.events.static_config().max_listeners();
+                (&self.names.estimate_events, "listeners", max, holders)
             }
         };
         ClientError::PortLimit {
             service: service.as_str().to_string(),
             what,
             max,
-            holders: describe_nodes(&nodes, self.node.config()),
+            holders,
         }
     }
 
@@ -1015,7 +1013,7 @@ impl Client {
                         service: self.names.estimates.as_str().to_string(),
                         what: "subscribers",
                         max,
-                        holders: describe_nodes(&nodes, self.node.config()),
+                        holders: describe_service_nodes(&nodes, &estimates),
                     });
                 }
             }
@@ -1177,8 +1175,31 @@ fn subscriber_nodes<T: std::fmt::Debug + ZeroCopySend>(
 /// `` `name` pid N ×k, ... `` from iceoryx2's node list (the pid is part of the node id,
 /// so it is known even for a node that is no longer listed).
 fn describe_nodes(ids: &[iceoryx2::identifiers::UniqueNodeId], config: &Config) -> String {
+    describe_nodes_listed(ids, |f| {
+        let _ = Node::<ipc::Service>::list(config, f);
+    })
+}
+
+/// [`describe_nodes`] with the names looked up among the nodes of one service only (a
+/// few), not every node of the machine (each costs a read of its details file: with many
+/// drives and clients, milliseconds).
+fn describe_service_nodes<F: PortFactory<Service = ipc::Service>>(
+    ids: &[iceoryx2::identifiers::UniqueNodeId],
+    factory: &F,
+) -> String {
+    describe_nodes_listed(ids, |f| {
+        let _ = factory.nodes(f);
+    })
+}
+
+type NodeVisitor<'a> = &'a mut dyn FnMut(NodeState<ipc::Service>) -> CallbackProgression;
+
+fn describe_nodes_listed(
+    ids: &[iceoryx2::identifiers::UniqueNodeId],
+    list: impl FnOnce(NodeVisitor<'_>),
+) -> String {
     let mut names: Vec<(iceoryx2::identifiers::UniqueNodeId, String)> = Vec::new();
-    let _ = Node::<ipc::Service>::list(config, |state| {
+    list(&mut |state| {
         let id = *state.node_id();
         if ids.contains(&id) {
             let name = match &state {
