@@ -84,6 +84,13 @@ type Pipeline = DrivePipeline<pmtemp_tables::Estimator>;
 /// runs again; a backlog is worked off over several passes without waiting in between.
 const DRAIN_BATCH: usize = 1024;
 
+/// How many samples of one drain share a clock read (their arrival time and their
+/// estimates' publish stamp). At ≈ 1 µs of work per sample the shared reading is at most
+/// ≈ 16 µs old: estimates look that much older to clients (never younger), and a
+/// sample's lateness is judged that much early — both far below the millisecond limits
+/// they are held to. Two `clock_gettime` per sample were ≈ 6 % of the daemon's CPU.
+const CLOCK_REUSE: usize = 16;
+
 /// How often the daemon tries again to open services another process holds with
 /// unusable settings ([`ipc::ServiceBlocked`]).
 const BLOCKED_RETRY: Duration = Duration::from_secs(1);
@@ -248,8 +255,20 @@ impl DrivePorts {
         self.estimates_full = full;
     }
 
-    fn publish_estimate(&mut self, pipeline: &mut Pipeline, mut e: TemperatureEstimate) {
-        e.publish_timestamp_ns = now_ns();
+    /// Publishes `e` stamped with `now_ns` (a clock read of the caller's, at most
+    /// [`CLOCK_REUSE`] samples old; never earlier than the estimate's sample, which the
+    /// clients would refuse as a fault).
+    fn publish_estimate(
+        &mut self,
+        pipeline: &mut Pipeline,
+        mut e: TemperatureEstimate,
+        now_ns: u64,
+    ) {
+        e.publish_timestamp_ns = if e.sample_timestamp_ns > now_ns {
+            self::now_ns()
+        } else {
+            now_ns
+        };
         let result = match &mut self.output {
             EstimateOutput::Iceoryx2 { publisher, .. } => ipc::publish(publisher, e),
             // A subscriber whose buffer is full misses this estimate and sees the gap in
@@ -330,15 +349,25 @@ impl DrivePorts {
         }
         let mut n = 0;
         let mut published = false;
+        // One clock read serves up to CLOCK_REUSE samples (arrival time and publish
+        // stamp); read again as soon as a sample is newer than it, so that no sample looks
+        // older than it is on arrival and no estimate is stamped before its sample.
+        let mut now = 0u64;
+        let mut reads_left = 0usize;
         while n < DRAIN_BATCH {
             match self.next_sample(pipeline) {
                 Ok(Some((sample, producer))) => {
                     n += 1;
+                    if reads_left == 0 || sample.timestamp_ns > now {
+                        now = now_ns();
+                        reads_left = CLOCK_REUSE;
+                    }
+                    reads_left -= 1;
                     if let Some(c) = &mut self.cadence {
                         c.observe(sample.sequence, sample.timestamp_ns);
                     }
-                    if let Some(e) = pipeline.on_sample(&sample, producer, now_ns()) {
-                        self.publish_estimate(pipeline, e);
+                    if let Some(e) = pipeline.on_sample(&sample, producer, now) {
+                        self.publish_estimate(pipeline, e, now);
                         published = true;
                     }
                 }
@@ -616,7 +645,7 @@ pub fn run_with_transport(
             for port in &mut ports {
                 if let Some(p) = daemon.pipelines.get_mut(&port.id) {
                     if let Some(e) = p.on_shutdown() {
-                        port.publish_estimate(p, e);
+                        port.publish_estimate(p, e, now_ns());
                         port.notify_estimates();
                     }
                     port.publish_status(p, now);
@@ -734,7 +763,7 @@ impl Daemon<'_> {
                 if let Some(p) = self.pipelines.get_mut(&port.id)
                     && let Some(e) = p.on_tick(now)
                 {
-                    port.publish_estimate(p, e);
+                    port.publish_estimate(p, e, now);
                     port.notify_estimates();
                 }
             }
