@@ -284,9 +284,15 @@ impl DrivePorts {
                 ..
             } => {
                 // Observers after the protection clients; an observer problem is only
-                // logged (it must not make the protection output look failed).
+                // logged (it must not make the protection output look failed). Nobody
+                // watching costs one load of the subscriber count instead of a publish
+                // (a loan and send are half of the daemon's CPU per sample).
                 let result = ipc::publish(publisher, e);
-                if let Err(err) = ipc::publish(observer, e) {
+                let watched = self
+                    .observer_estimates
+                    .as_ref()
+                    .is_some_and(|s| s.dynamic_config().number_of_subscribers() > 0);
+                if watched && let Err(err) = ipc::publish(observer, e) {
                     self.observer_errors += 1;
                     if self.observer_errors == 1 || self.observer_errors.is_multiple_of(10_000) {
                         tracing::warn!(
