@@ -4,8 +4,15 @@
 //! The sample for deadline `k` is computed before the pacer waits for that deadline, so the
 //! time between the deadline and the publish is only the wake-up latency plus one zero-copy
 //! send, not the simulator's step time. Each published sample gets the next sequence number
-//! (starting at 0: a daemon treats sequence 0 as the start of a new stream) and its
-//! `timestamp_ns` is `CLOCK_MONOTONIC` at publish. After each sample the producer may
+//! (starting at 0: a daemon treats sequence 0 as the start of a new stream) and a
+//! `timestamp_ns` on `CLOCK_MONOTONIC`. A source with its own time axis (a live
+//! simulation, a replay: [`Pacing::SourceTime`]) is stamped with its deadline, the
+//! instant the sample stands for, as a drive stamps a sample at acquisition: a late
+//! producer's catch-up burst then keeps the true spacing (stamped at publish, a 20 ms
+//! stall compressed a burst's intervals 20-fold, eq. 3's Lq·diq/dt went wrong and the
+//! demo's estimate lagged the heat-up by 9-15 °C), and its lateness counts as data age.
+//! The load test's synthetic samples ([`Pacing::FixedRate`]) are stamped at publish, so
+//! that its sample→estimate latency is that of the IPC and the daemon. After each sample the producer may
 //! notify the drive's `sample_events` service so that an event-driven daemon wakes up.
 //!
 //! With [`Transport::Uds`] (the load test's baseline) the samples go to the daemon's
@@ -488,7 +495,10 @@ pub fn run(
             let sample = InverterSample {
                 drive_id: out.drive_id,
                 sequence,
-                timestamp_ns: now_ns(),
+                timestamp_ns: match opts.pacing {
+                    Pacing::SourceTime { .. } => pacer.start_ns().saturating_add(offset_ns),
+                    Pacing::FixedRate { .. } => now_ns(),
+                },
                 ..next.sample
             };
             match out.sink.send(sample) {
