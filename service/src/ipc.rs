@@ -241,22 +241,29 @@ pub fn event_service(node: &Node<Svc>, name: &str) -> Result<EventFactory<Svc>> 
         .max_listeners(qos::EVENT_MAX_LISTENERS)
         .max_nodes(qos::EVENT_MAX_NODES)
         .open_or_create()
-        .map_err(|e| {
-            use iceoryx2::service::builder::event::{
-                EventOpenError as Open, EventOpenOrCreateError as OpenOrCreate,
-            };
-            match e {
-                OpenOrCreate::EventOpenError(
-                    Open::IncompatibleAttributes
-                    | Open::DoesNotSupportRequestedAmountOfNotifiers
-                    | Open::DoesNotSupportRequestedAmountOfListeners
-                    | Open::DoesNotSupportRequestedMaxEventId
-                    | Open::DoesNotSupportRequestedAmountOfNodes
-                    | Open::ExceedsMaxNumberOfNodes,
-                ) => ServiceBlocked::new(name, MessagingPattern::Event, &e).into(),
-                e => anyhow::Error::new(e).context(open_hint(name)),
-            }
-        })
+        .map_err(|e| event_open_error(name, e))
+}
+
+/// An event service that exists with settings unlike the requested ones is
+/// [`ServiceBlocked`] (its holders named); anything else says what may have happened.
+pub fn event_open_error(
+    name: &str,
+    e: iceoryx2::service::builder::event::EventOpenOrCreateError,
+) -> anyhow::Error {
+    use iceoryx2::service::builder::event::{
+        EventOpenError as Open, EventOpenOrCreateError as OpenOrCreate,
+    };
+    match e {
+        OpenOrCreate::EventOpenError(
+            Open::IncompatibleAttributes
+            | Open::DoesNotSupportRequestedAmountOfNotifiers
+            | Open::DoesNotSupportRequestedAmountOfListeners
+            | Open::DoesNotSupportRequestedMaxEventId
+            | Open::DoesNotSupportRequestedAmountOfNodes
+            | Open::ExceedsMaxNumberOfNodes,
+        ) => ServiceBlocked::new(name, MessagingPattern::Event, &e).into(),
+        e => anyhow::Error::new(e).context(open_hint(name)),
+    }
 }
 
 /// A pmtemp service exists with settings that do not fit pmtemp's (`qos`): another

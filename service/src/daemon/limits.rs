@@ -231,30 +231,14 @@ pub fn estimate_event_service(
     limits: &Limits,
 ) -> Result<EventFactory<Svc>> {
     let listeners = limits.clients.max(qos::EVENT_MAX_LISTENERS);
-    let f =
-        node.service_builder(&service_name(name)?)
-            .event()
-            .max_notifiers(qos::EVENT_MAX_NOTIFIERS)
-            .max_listeners(listeners)
-            .max_nodes(qos::EVENT_MAX_NODES.max(limits.client_nodes()))
-            .open_or_create()
-            .map_err(|e| {
-                use iceoryx2::service::builder::event::{
-                    EventOpenError as Open, EventOpenOrCreateError as OpenOrCreate,
-                };
-                match e {
-                    OpenOrCreate::EventOpenError(
-                        Open::IncompatibleAttributes
-                        | Open::DoesNotSupportRequestedAmountOfNotifiers
-                        | Open::DoesNotSupportRequestedAmountOfListeners
-                        | Open::DoesNotSupportRequestedMaxEventId
-                        | Open::DoesNotSupportRequestedAmountOfNodes
-                        | Open::ExceedsMaxNumberOfNodes,
-                    ) => blocked(name, MessagingPattern::Event, &e),
-                    e => anyhow::Error::new(e)
-                        .context(format!("cannot open iceoryx2 service `{name}`")),
-                }
-            })?;
+    let f = node
+        .service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(qos::EVENT_MAX_NOTIFIERS)
+        .max_listeners(listeners)
+        .max_nodes(qos::EVENT_MAX_NODES.max(limits.client_nodes()))
+        .open_or_create()
+        .map_err(|e| ipc::event_open_error(name, e))?;
     note_more_slots(
         name,
         "listener",
