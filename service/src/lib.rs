@@ -5,9 +5,12 @@
 
 pub mod cmd;
 pub mod daemon;
+pub mod demo;
 pub mod ipc;
 pub mod loadtest;
 pub mod producer;
 pub mod report;
 pub mod rt;
 pub mod transport;
+pub mod watch;
+pub mod workflow;

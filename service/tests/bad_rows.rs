@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use pmtemp_service::cmd::common_input::InputCounts;
+use pmtemp_service::workflow::input::InputCounts;
 use pmtemp_shared::flags;
 
 fn pmtemp(args: &[&str]) -> Output {
@@ -193,16 +193,17 @@ fn calibration_drops_bad_rows_from_their_segment_and_counts_them() {
     lines[h + 1 + 20_000] = set_cell(&lines[h + 1 + 20_000], vq, "NaN");
     lines[h + 1 + 30_000] = set_cell(&lines[h + 1 + 30_000], w, "");
     let bad = write(dir.path(), "bad.csv", &lines);
-    let motor = pmtemp_service::cmd::calibrate::load_motor(
+    let motor = pmtemp_service::workflow::calibrate::load_motor(
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/default-motor.toml"),
     )
     .unwrap();
-    let args = pmtemp_service::cmd::common_input::InputArgs::default();
+    let args = pmtemp_service::workflow::input::InputArgs::default();
     let opts = args.read_options(motor.pole_pairs).unwrap();
     let detect = |p: &Path| {
         let mut counts = InputCounts::default();
-        let s = pmtemp_service::cmd::calibrate::detect_file(p, &opts, &motor, true, &mut counts)
-            .unwrap();
+        let s =
+            pmtemp_service::workflow::calibrate::detect_file(p, &opts, &motor, true, &mut counts)
+                .unwrap();
         (s, counts)
     };
     let (before, c0) = detect(&clean);

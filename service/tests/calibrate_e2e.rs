@@ -18,7 +18,8 @@
 
 use std::path::Path;
 
-use pmtemp_service::cmd::estimate::{self, EstimatorSetup};
+use pmtemp_service::workflow::estimate_run as estimate;
+use pmtemp_service::workflow::setup::EstimatorSetup;
 use pmtemp_sim::Scenario;
 use pmtemp_tables::EstimatorConfig;
 use pmtemp_tables::calibration::{self, NoProgress, Variant};

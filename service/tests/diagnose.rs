@@ -15,8 +15,8 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use pmtemp_service::cmd::diagnose::{detect, score};
-use pmtemp_service::cmd::estimate::EstimatorSetup;
+use pmtemp_service::workflow::diagnose::{detect, score};
+use pmtemp_service::workflow::setup::EstimatorSetup;
 use pmtemp_sim::Scenario;
 use pmtemp_tables::calibration::{self, NoProgress};
 use pmtemp_tables::diagnosis::{self, Diagnosis, DiagnosisInput, DiagnosisOptions};

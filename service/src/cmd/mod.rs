@@ -1,14 +1,12 @@
-//! One module per `pmtemp` subcommand, each with its clap `Args` and a `run` function;
-//! `common_input` holds the input options `calibrate` and `diagnose` share.
+//! One module per `pmtemp` subcommand, each with its clap `Args` and a `run` function
+//! that parses, calls one library function and prints. No module here imports another.
 
 pub mod calibrate;
-pub mod common_input;
 pub mod convert;
 pub mod demo;
 pub mod diagnose;
 pub mod estimate;
 pub mod loadtest;
-pub mod loadtest_cabinet;
 pub mod produce;
 pub mod serve;
 pub mod simulate;

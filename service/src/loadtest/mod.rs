@@ -24,9 +24,12 @@
 
 pub mod cabinet;
 pub mod cabinet_report;
+pub mod cabinet_run;
 pub mod floor;
+pub mod options;
 pub mod procs;
 pub mod report;
+pub mod run;
 pub mod stats;
 pub mod subscriber;
 

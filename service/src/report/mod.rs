@@ -10,95 +10,20 @@
 //!   ΔVq = 0, fitted parameters, one table, two tables; paper Figs. 2, 3, 4, 7), with
 //!   error statistics per speed and per current region.
 
+pub mod diagnosis;
 pub mod plots;
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use pmtemp_tables::calibration::evaluate::ErrorStats;
+use pmtemp_tables::calibration::Calibration;
 use pmtemp_tables::calibration::lsq::BoundState;
 use pmtemp_tables::calibration::options::Representation;
 use pmtemp_tables::calibration::points::PointClass;
-use pmtemp_tables::calibration::{Calibration, Variant};
-use pmtemp_tables::recording::Recording;
 
-use crate::cmd::estimate::{self, EstimatorSetup};
-
-/// One model variant run over a held-out recording.
-pub struct VariantRun {
-    pub variant: Variant,
-    pub stats: Option<ErrorStats>,
-    /// (t_s, filtered estimate) of valid samples, thinned for plotting.
-    pub series: Vec<(f64, f64)>,
-}
-
-/// A held-out recording and every variant's estimate of it.
-pub struct HoldoutRun {
-    pub name: String,
-    /// (t_s, thermocouple), thinned for plotting.
-    pub measured: Vec<(f64, f64)>,
-    pub runs: Vec<VariantRun>,
-}
-
-/// Points kept per plotted series.
-const PLOT_POINTS: usize = 1500;
-
-fn thin<T: Copy>(v: &[T]) -> Vec<T> {
-    let step = (v.len() / PLOT_POINTS).max(1);
-    v.iter().step_by(step).copied().collect()
-}
-
-impl HoldoutRun {
-    /// Estimate `rec` with every variant of `cal`.
-    pub fn evaluate(
-        name: &str,
-        rec: Recording,
-        cal: &Calibration,
-        setup: &EstimatorSetup,
-    ) -> anyhow::Result<Self> {
-        let t_magnet = rec.t_magnet_c.clone().with_context(|| {
-            format!(
-                "held-out recording {name} has no t_magnet_c: the report compares estimates with it"
-            )
-        })?;
-        let measured: Vec<(f64, f64)> = thin(
-            &rec.t_s
-                .iter()
-                .zip(&t_magnet)
-                .map(|(t, m)| (*t, *m))
-                .collect::<Vec<_>>(),
-        );
-        let mut runs = Vec::new();
-        for variant in Variant::ALL {
-            let model = cal.variant(variant)?;
-            let run = estimate::run_over(
-                &model,
-                setup,
-                &rec,
-                Path::new(name),
-                cal.fitted_sets.region_boundary_a,
-            )?;
-            let valid: Vec<(f64, f64)> = rec
-                .t_s
-                .iter()
-                .zip(&run.estimates)
-                .filter(|(_, e)| e.is_valid())
-                .map(|(t, e)| (*t, e.t_magnet_filtered_c))
-                .collect();
-            runs.push(VariantRun {
-                variant,
-                stats: run.stats,
-                series: thin(&valid),
-            });
-        }
-        Ok(HoldoutRun {
-            name: name.to_string(),
-            measured,
-            runs,
-        })
-    }
-}
+use crate::workflow::calibrate::{HoldoutRun, VariantRun};
+use crate::workflow::setup::EstimatorSetup;
 
 fn state(s: BoundState) -> &'static str {
     match s {

@@ -10,8 +10,8 @@ use pmtemp_tables::calibration::points::PointClass;
 use pmtemp_tables::calibration::{Calibration, Variant};
 use pmtemp_tables::diagnosis::{Diagnosis, SegmentPoint};
 
-use super::HoldoutRun;
-use crate::cmd::diagnose::HoldoutResult;
+use crate::workflow::calibrate::HoldoutRun;
+use crate::workflow::diagnose::HoldoutResult;
 
 type Result = anyhow::Result<()>;
 

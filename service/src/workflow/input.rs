@@ -9,7 +9,7 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use pmtemp_tables::calibration::Progress;
 
-use super::estimate::{EstimatorSetup, resolve_estimator};
+use super::setup::{EstimatorSetup, resolve_estimator};
 use pmtemp_recording::{ColumnMap, ReadOptions};
 
 /// How to read the recordings and which estimator settings score them.

@@ -1,15 +1,16 @@
-//! `pmtemp loadtest --drives N` and `--capacity`: the multi-drive load test
-//! ([`crate::loadtest::cabinet`]). Prints Markdown (or, with `--json`, the JSON summary)
+//! The orchestrator of `pmtemp loadtest --drives N` and `--capacity`: the multi-drive
+//! load test ([`super::cabinet`]). Prints Markdown (or, with `--json`, the JSON summary)
 //! on stdout and progress on stderr; `--report DIR` also writes `cabinet.md`,
 //! `cabinet.json` and `cabinet.svg`.
 
 use anyhow::{Context, Result, bail};
 
-use super::loadtest::{Args, TransportChoice, cpus, positive};
-use crate::loadtest::cabinet::{self, CabinetResult, CabinetSpec, Strategy, StrategyParams};
-use crate::loadtest::cabinet_report::{self, CabinetSummary};
-use crate::loadtest::report::Machine;
-use crate::loadtest::{self as lt, Settings};
+use super::cabinet::{self, CabinetResult, CabinetSpec, Strategy, StrategyParams};
+use super::cabinet_report::{self, CabinetSummary};
+use super::options::{Args, TransportChoice};
+use super::report::Machine;
+use super::run::{cpus, positive};
+use super::{self as lt, Settings};
 use crate::producer::NotifyMode;
 use crate::transport::Transport;
 
