@@ -20,6 +20,7 @@
 //! (waiting up to `wait_timeout_s`), and a sample the daemon's full socket buffer refuses
 //! is dropped and counted, never waited for.
 
+pub mod args;
 pub mod pacer;
 pub mod source;
 
