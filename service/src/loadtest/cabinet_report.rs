@@ -5,6 +5,8 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use plotters::prelude::*;
+
+use crate::report::style::{PALETTE, canvas, draw_err};
 use serde::{Deserialize, Serialize};
 
 use super::cabinet::{AGE_P99_LIMIT_US, CabinetResult, CapacityRow, Strategy, StrategyParams};
@@ -240,19 +242,6 @@ pub fn markdown(s: &CabinetSummary) -> String {
     m
 }
 
-const PALETTE: [RGBColor; 6] = [
-    RGBColor(31, 119, 180),
-    RGBColor(214, 39, 40),
-    RGBColor(44, 160, 44),
-    RGBColor(148, 103, 189),
-    RGBColor(255, 127, 14),
-    RGBColor(23, 190, 207),
-];
-
-fn draw_err<E: std::fmt::Debug>(path: &Path) -> impl Fn(E) -> anyhow::Error + '_ {
-    move |e| anyhow::anyhow!("cannot draw {}: {e:?}", path.display())
-}
-
 /// Drives against CPU (all processes, % of one core; thin: the daemon alone) on the
 /// left, against estimate age p99 at the subscriber (log scale, dashed: the 1 ms limit)
 /// on the right; one line per transport and strategy, × where a run did not hold.
@@ -276,8 +265,7 @@ pub fn plot(path: &Path, s: &CabinetSummary) -> anyhow::Result<()> {
         .collect();
     let a0 = ages.iter().copied().fold(AGE_P99_LIMIT_US, f64::min) * 0.7;
     let a1 = ages.iter().copied().fold(AGE_P99_LIMIT_US, f64::max) * 1.5;
-    let root = SVGBackend::new(path, (1300, 560)).into_drawing_area();
-    root.fill(&WHITE).map_err(&e)?;
+    let root = canvas(path, (1300, 560))?;
     let (left, right) = root.split_horizontally(650);
     let mut cpu = ChartBuilder::on(&left)
         .caption(

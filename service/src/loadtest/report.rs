@@ -6,6 +6,8 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use plotters::prelude::*;
+
+use crate::report::style::{PALETTE, canvas, draw_err};
 use serde::{Deserialize, Serialize};
 
 use super::floor::FloorReport;
@@ -499,23 +501,6 @@ pub fn markdown(s: &Summary) -> String {
     m
 }
 
-fn draw_err<E: std::fmt::Debug>(path: &Path) -> impl Fn(E) -> anyhow::Error + '_ {
-    move |e| anyhow::anyhow!("drawing {}: {e:?}", path.display())
-}
-
-const PALETTE: [RGBColor; 10] = [
-    RGBColor(31, 119, 180),
-    RGBColor(214, 39, 40),
-    RGBColor(44, 160, 44),
-    RGBColor(148, 103, 189),
-    RGBColor(255, 127, 14),
-    RGBColor(23, 190, 207),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-    RGBColor(127, 127, 127),
-    RGBColor(188, 189, 34),
-];
-
 /// Smallest tail fraction drawn (1 − CDF).
 const TAIL_FLOOR: f64 = 1e-6;
 
@@ -523,8 +508,7 @@ const TAIL_FLOOR: f64 = 1e-6;
 /// (left) and sample→subscriber (right) for every run.
 pub fn cdf_plot(path: &Path, runs: &[&RunResult]) -> anyhow::Result<()> {
     let e = draw_err(path);
-    let root = SVGBackend::new(path, (1200, 900)).into_drawing_area();
-    root.fill(&WHITE).map_err(&e)?;
+    let root = canvas(path, (1200, 900))?;
     let panels = root.split_evenly((2, 2));
     let series = |r: &RunResult, which: usize| -> Option<LatencyStats> {
         let sub = &r.subscriber;
@@ -664,8 +648,7 @@ pub fn sweep_plot(path: &Path, runs: &[&RunResult]) -> anyhow::Result<()> {
     if !r0.is_finite() || !y0.is_finite() {
         return Ok(());
     }
-    let root = SVGBackend::new(path, (900, 560)).into_drawing_area();
-    root.fill(&WHITE).map_err(&e)?;
+    let root = canvas(path, (900, 560))?;
     let mut chart = ChartBuilder::on(&root)
         .caption(
             "Rate sweep: sample → estimate p99 (solid) and p99.9 (thin); × = loss",

@@ -12,6 +12,7 @@
 
 pub mod diagnosis;
 pub mod plots;
+pub mod style;
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
