@@ -176,13 +176,14 @@ fn group_heads(b: &[char], i: usize) -> (Vec<String>, usize) {
             }
             c if c.is_whitespace() => j += 1,
             _ => {
-                if at_item_start && depth == 1 {
-                    if let Some(id) = ident_at(b, j) {
-                        j += id.len();
-                        heads.push(id);
-                        at_item_start = false;
-                        continue;
-                    }
+                if at_item_start
+                    && depth == 1
+                    && let Some(id) = ident_at(b, j)
+                {
+                    j += id.len();
+                    heads.push(id);
+                    at_item_start = false;
+                    continue;
                 }
                 at_item_start = false;
                 j += 1;

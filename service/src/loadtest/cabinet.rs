@@ -38,7 +38,7 @@ use serde::{Deserialize, Serialize};
 use super::procs::Kid;
 use super::stats::{Latency, LatencyStats};
 use super::subscriber::{DaemonCounters, Recorder, StatusWatch};
-use super::{Settings, fail, load_average, s, scenario_toml};
+use super::{Measured, Settings, fail, load_average, measure, s, scenario_toml, spawn_daemon};
 use crate::ipc::{self, now_ns, sleep_until_ns};
 use crate::producer::ProducerSummary;
 use crate::rt::{self, RtOptions};
@@ -347,18 +347,7 @@ fn cabinet_in(
     let exe = &settings.exe;
     let transport = spec.transport.name();
 
-    let mut daemon = Kid::spawn(
-        "daemon",
-        exe,
-        &[
-            s("serve"),
-            s("--config"),
-            config.display().to_string(),
-            s("--transport"),
-            s(transport),
-        ],
-        dir,
-    )?;
+    let mut daemon = spawn_daemon(exe, &config, transport, dir)?;
     let sub_out = dir.join("subscriber.json");
     let mut sub_args = vec![
         s("loadtest"),
@@ -431,58 +420,22 @@ fn cabinet_in(
             s("--lock-memory"),
         ]);
     }
-    let daemon_cpu0 = daemon.cpu_seconds().unwrap_or(0.0);
-    let sub_cpu0 = sub.cpu_seconds().unwrap_or(0.0);
-    let t0 = Instant::now();
-    let mut producer = Kid::spawn("producer", exe, &prod_args, dir)?;
-    let limit = Duration::from_secs_f64(spec.duration_s + 90.0);
-    let (code, producer_cpu_s) = loop {
-        if let Some(e) = producer.wait(Duration::from_millis(100)) {
-            break e;
-        }
-        if !daemon.running() {
-            return Err(fail(&daemon, "the daemon died during the run"));
-        }
-        if !sub.running() {
-            return Err(fail(&sub, "the subscriber died during the run"));
-        }
-        if t0.elapsed() > limit {
-            return Err(fail(&producer, "the producer did not finish in time"));
-        }
-    };
-    let window_s = t0.elapsed().as_secs_f64();
-    let daemon_cpu_s = daemon.cpu_seconds().unwrap_or(daemon_cpu0) - daemon_cpu0;
-    let sub_cpu_s = sub.cpu_seconds().unwrap_or(sub_cpu0) - sub_cpu0;
-    if code != 0 {
-        return Err(fail(&producer, &format!("the producer exited with {code}")));
-    }
-    let out = producer.stdout();
-    let line = out
-        .lines()
-        .rev()
-        .find(|l| l.trim_start().starts_with('{'))
-        .ok_or_else(|| fail(&producer, "the producer printed no summary"))?;
-    let summary: ProducerSummary = serde_json::from_str(line)
-        .with_context(|| format!("cannot parse the producer's summary `{line}`"))?;
-
-    // The daemon drains what is left and publishes a status every 100 ms; stopping it
-    // publishes a last one, which the subscriber picks up before it is stopped.
-    std::thread::sleep(Duration::from_millis(300));
-    match daemon.stop(Duration::from_secs(10)) {
-        Some((0, _)) => {}
-        Some((c, _)) => return Err(fail(&daemon, &format!("the daemon exited with {c}"))),
-        None => return Err(fail(&daemon, "the daemon ignored SIGTERM for 10 s")),
-    }
-    std::thread::sleep(Duration::from_millis(50));
-    match sub.stop(Duration::from_secs(10)) {
-        Some((0, _)) => {}
-        Some((c, _)) => return Err(fail(&sub, &format!("the subscriber exited with {c}"))),
-        None => return Err(fail(&sub, "the subscriber ignored SIGTERM for 10 s")),
-    }
-    let text = std::fs::read_to_string(&sub_out)
-        .with_context(|| format!("the subscriber wrote no report {}", sub_out.display()))?;
-    let report: CabinetSubscriberReport = serde_json::from_str(&text)
-        .with_context(|| format!("cannot parse {}", sub_out.display()))?;
+    let Measured {
+        summary,
+        producer_cpu_s,
+        daemon_cpu_s,
+        sub_cpu_s,
+        window_s,
+        report,
+    } = measure::<CabinetSubscriberReport>(
+        exe,
+        &prod_args,
+        dir,
+        &mut daemon,
+        &mut sub,
+        Duration::from_secs_f64(spec.duration_s + 90.0),
+        &sub_out,
+    )?;
     Ok(evaluate(
         spec,
         params,

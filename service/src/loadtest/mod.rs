@@ -411,18 +411,7 @@ fn run_in(spec: &RunSpec, settings: &Settings, namespace: &str, dir: &Path) -> R
     let exe = &settings.exe;
     let transport = spec.transport.name();
 
-    let mut daemon = Kid::spawn(
-        "daemon",
-        exe,
-        &[
-            s("serve"),
-            s("--config"),
-            config.display().to_string(),
-            s("--transport"),
-            s(transport),
-        ],
-        dir,
-    )?;
+    let mut daemon = spawn_daemon(exe, &config, transport, dir)?;
 
     let sub_out = dir.join("subscriber.json");
     let mut sub_args = vec![
@@ -506,20 +495,93 @@ fn run_in(spec: &RunSpec, settings: &Settings, namespace: &str, dir: &Path) -> R
         ]);
     }
     prod_args.extend([s("--cpu"), s(cpus[0])]);
+    let Measured {
+        summary,
+        producer_cpu_s,
+        daemon_cpu_s,
+        sub_cpu_s,
+        window_s,
+        report,
+    } = measure::<SubscriberReport>(
+        exe,
+        &prod_args,
+        dir,
+        &mut daemon,
+        &mut sub,
+        Duration::from_secs_f64(spec.duration_s + 60.0),
+        &sub_out,
+    )?;
+
+    Ok(evaluate(
+        spec,
+        (cpus, notify),
+        summary,
+        report,
+        CpuUsage {
+            producer_pct: 100.0 * producer_cpu_s / window_s,
+            daemon_pct: 100.0 * daemon_cpu_s / window_s,
+            subscriber_pct: 100.0 * sub_cpu_s / window_s,
+            window_s,
+            ..Default::default()
+        },
+        load_before,
+        load_average(),
+    ))
+}
+
+/// `pmtemp serve` with the run's config over `transport`.
+fn spawn_daemon(exe: &Path, config: &Path, transport: &str, dir: &Path) -> Result<Kid> {
+    Kid::spawn(
+        "daemon",
+        exe,
+        &[
+            s("serve"),
+            s("--config"),
+            config.display().to_string(),
+            s("--transport"),
+            s(transport),
+        ],
+        dir,
+    )
+}
+
+/// What a run measured, its daemon and subscriber stopped after the producer ended.
+struct Measured<R> {
+    summary: ProducerSummary,
+    producer_cpu_s: f64,
+    daemon_cpu_s: f64,
+    sub_cpu_s: f64,
+    /// From the producer's start to its end, s.
+    window_s: f64,
+    /// The subscriber's report.
+    report: R,
+}
+
+/// Run the producer to its end (within `limit`) while `daemon` and `sub` keep running,
+/// then stop both and read the subscriber's report from `sub_out`; the one-drive and
+/// the cabinet runs both end this way.
+fn measure<R: serde::de::DeserializeOwned>(
+    exe: &Path,
+    prod_args: &[String],
+    dir: &Path,
+    daemon: &mut Kid,
+    sub: &mut Kid,
+    limit: Duration,
+    sub_out: &Path,
+) -> Result<Measured<R>> {
     let daemon_cpu0 = daemon.cpu_seconds().unwrap_or(0.0);
     let sub_cpu0 = sub.cpu_seconds().unwrap_or(0.0);
     let t0 = Instant::now();
-    let mut producer = Kid::spawn("producer", exe, &prod_args, dir)?;
-    let limit = Duration::from_secs_f64(spec.duration_s + 60.0);
+    let mut producer = Kid::spawn("producer", exe, prod_args, dir)?;
     let (code, producer_cpu_s) = loop {
         if let Some(e) = producer.wait(Duration::from_millis(100)) {
             break e;
         }
         if !daemon.running() {
-            return Err(fail(&daemon, "the daemon died during the run"));
+            return Err(fail(daemon, "the daemon died during the run"));
         }
         if !sub.running() {
-            return Err(fail(&sub, "the subscriber died during the run"));
+            return Err(fail(sub, "the subscriber died during the run"));
         }
         if t0.elapsed() > limit {
             return Err(fail(&producer, "the producer did not finish in time"));
@@ -545,35 +607,27 @@ fn run_in(spec: &RunSpec, settings: &Settings, namespace: &str, dir: &Path) -> R
     std::thread::sleep(Duration::from_millis(300));
     match daemon.stop(Duration::from_secs(10)) {
         Some((0, _)) => {}
-        Some((c, _)) => return Err(fail(&daemon, &format!("the daemon exited with {c}"))),
-        None => return Err(fail(&daemon, "the daemon ignored SIGTERM for 10 s")),
+        Some((c, _)) => return Err(fail(daemon, &format!("the daemon exited with {c}"))),
+        None => return Err(fail(daemon, "the daemon ignored SIGTERM for 10 s")),
     }
     std::thread::sleep(Duration::from_millis(50));
     match sub.stop(Duration::from_secs(10)) {
         Some((0, _)) => {}
-        Some((c, _)) => return Err(fail(&sub, &format!("the subscriber exited with {c}"))),
-        None => return Err(fail(&sub, "the subscriber ignored SIGTERM for 10 s")),
+        Some((c, _)) => return Err(fail(sub, &format!("the subscriber exited with {c}"))),
+        None => return Err(fail(sub, "the subscriber ignored SIGTERM for 10 s")),
     }
-    let text = std::fs::read_to_string(&sub_out)
+    let text = std::fs::read_to_string(sub_out)
         .with_context(|| format!("the subscriber wrote no report {}", sub_out.display()))?;
-    let report: SubscriberReport = serde_json::from_str(&text)
+    let report: R = serde_json::from_str(&text)
         .with_context(|| format!("cannot parse {}", sub_out.display()))?;
-
-    Ok(evaluate(
-        spec,
-        (cpus, notify),
+    Ok(Measured {
         summary,
+        producer_cpu_s,
+        daemon_cpu_s,
+        sub_cpu_s,
+        window_s,
         report,
-        CpuUsage {
-            producer_pct: 100.0 * producer_cpu_s / window_s,
-            daemon_pct: 100.0 * daemon_cpu_s / window_s,
-            subscriber_pct: 100.0 * sub_cpu_s / window_s,
-            window_s,
-            ..Default::default()
-        },
-        load_before,
-        load_average(),
-    ))
+    })
 }
 
 /// Loss and verdicts from the three processes' reports.
