@@ -12,10 +12,11 @@
 //! writes every value so that it reads back bit for bit (NaN as `NaN`), except that all
 //! NaNs read back as the same NaN.
 //!
-//! Rows are split by the `csv` crate and numbers parsed by `fast-float2`: both are
-//! maintained, fuzzed and several times faster than the line splitter and `str::parse`
-//! this reader had before (`cargo bench -p pmtemp-recording --bench recording`, group
-//! `csv_read`, keeps that old reader as the baseline).
+//! Rows are split by `simd-csv` (SIMD search for the structural bytes, the splitter of
+//! the `xan` tool) and numbers parsed by `fast-float2`; the `csv` crate splits the header
+//! and the rare record that runs over a line break (see [`CsvReader`]). The bench
+//! (`cargo bench --workspace --bench recording`, group `csv_read`) keeps the hand-written
+//! reader this replaced as its baseline.
 
 use std::io::{BufRead, BufReader, BufWriter, Cursor, Read, Write};
 use std::path::{Path, PathBuf};
@@ -28,10 +29,10 @@ use crate::schema::{Builder, Checker, Mode, Plan, ReadOptions, validate_for_writ
 /// What the header reader leaves in its buffer, followed by the rest of the input.
 type Rest<R> = std::io::Chain<Cursor<Vec<u8>>, R>;
 
-/// The input of the `csv` reader, noting where each line ends: the `csv` crate's own
-/// line count skips blank lines, and errors must name the line an editor shows.
-struct LineEnds<R> {
-    inner: R,
+/// Offsets of the line ends read so far, shared between the input wrapper and the
+/// reader (the `simd-csv` reader does not hand its input back while it runs).
+#[derive(Debug, Default)]
+struct LineState {
     /// Bytes read so far.
     offset: u64,
     /// Offsets of the `\n`s read but not yet passed by a record.
@@ -40,18 +41,7 @@ struct LineEnds<R> {
     passed: u64,
 }
 
-impl<R: Read> Read for LineEnds<R> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let n = self.inner.read(buf)?;
-        let base = self.offset;
-        self.ends
-            .extend(memchr::memchr_iter(b'\n', &buf[..n]).map(|i| base + i as u64));
-        self.offset += n as u64;
-        Ok(n)
-    }
-}
-
-impl<R> LineEnds<R> {
+impl LineState {
     /// 0-based line (counted from the first line after the header) holding `byte`;
     /// bytes must be asked for in increasing order.
     fn line_of(&mut self, byte: u64) -> u64 {
@@ -63,16 +53,62 @@ impl<R> LineEnds<R> {
     }
 }
 
+type SharedLines = std::sync::Arc<std::sync::Mutex<LineState>>;
+
+fn lines(shared: &SharedLines) -> std::sync::MutexGuard<'_, LineState> {
+    // Nothing panics while holding the lock; a poisoned one still holds valid offsets.
+    shared.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The input of the row splitter, noting where each line ends: the splitter skips blank
+/// lines without counting them, and errors must name the line an editor shows.
+struct LineEnds<R> {
+    inner: R,
+    state: SharedLines,
+}
+
+impl<R: Read> Read for LineEnds<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        let mut st = lines(&self.state);
+        let base = st.offset;
+        st.ends
+            .extend(memchr::memchr_iter(b'\n', &buf[..n]).map(|i| base + i as u64));
+        st.offset += n as u64;
+        Ok(n)
+    }
+}
+
+/// A record that holds a quote or a line break, split again by the `csv` crate.
+struct Overflow {
+    rows: csv::Reader<Cursor<Vec<u8>>>,
+    /// File line of the record's first byte.
+    first_line: u64,
+    /// Its bytes, to count the line breaks before each row.
+    bytes_lines: Vec<u64>,
+}
+
 /// Reads a CSV recording chunk by chunk.
 ///
 /// The metadata lines and the header are read line by line (they are not CSV); the
 /// rows by a `csv` reader positioned after the header, whose record positions give the
 /// file line every error names (blank lines included). Cells may be quoted (`"1.5"`,
 /// with `""` for a quote), also after leading spaces.
+///
+/// A record with a quote, or a carriage return or line break inside it, is split again
+/// by the `csv` crate, so that such rows read exactly as they always did: `simd-csv`
+/// opens a quoted field at a quote anywhere in a cell and ends records only at `\n`,
+/// the `csv` crate opens quotes only at the start of a cell and also ends records at a
+/// lone `\r`. A `simd-csv` record is therefore one or more whole `csv` records (its
+/// quoted stretches cover the `csv` crate's), and a stray quote mid-cell (`1.5"`) spoils
+/// that row only, not the rest of the file. Numeric recordings rarely quote anything, so
+/// nearly every row takes the fast path.
 pub struct CsvReader<R: Read> {
     plan: Plan,
-    rows: csv::Reader<LineEnds<Rest<R>>>,
-    /// File line of the header: the `csv` reader counts lines from the one after it.
+    rows: simd_csv::ZeroCopyReader<LineEnds<Rest<R>>>,
+    lines: SharedLines,
+    overflow: Option<Overflow>,
+    /// File line of the header: line offsets count from the one after it.
     header_line: u64,
     record: csv::ByteRecord,
     row: Vec<f64>,
@@ -210,15 +246,20 @@ impl<R: Read> CsvReader<R> {
         // The bytes the line reader has buffered beyond the header come first.
         let buffered = input.buffer().to_vec();
         let rest = Cursor::new(buffered).chain(input.into_inner());
+        let lines = SharedLines::default();
         Ok(CsvReader {
             row: vec![0.0; plan.columns.len()],
             plan,
-            rows: csv_builder().from_reader(LineEnds {
-                inner: rest,
-                offset: 0,
-                ends: Default::default(),
-                passed: 0,
-            }),
+            rows: simd_csv::ZeroCopyReaderBuilder::new()
+                .has_headers(false)
+                .flexible(true)
+                .buffer_capacity(1 << 16)
+                .from_reader(LineEnds {
+                    inner: rest,
+                    state: lines.clone(),
+                }),
+            lines,
+            overflow: None,
             header_line: line_no,
             record: csv::ByteRecord::new(),
             builder,
@@ -243,124 +284,219 @@ impl<R: Read> CsvReader<R> {
         &self.report
     }
 
-    /// Parses the current record into `self.row` and checks it.
-    fn parse_row(&mut self, line_no: u64) -> Result<(), RecordingError> {
-        let plan = &self.plan;
-        let path = &plan.path;
-        let location = || Location::Line(line_no);
-        let n_cols = plan.columns.len();
-        if self.record.len() != n_cols {
-            let first = self.record.get(0).unwrap_or_default().trim_ascii_start();
-            if first.starts_with(b"#") {
-                return Err(RecordingError::Csv {
-                    path: path.clone(),
-                    location: location(),
-                    message:
-                        "`#` lines are allowed only before the header; move it up or delete it"
-                            .into(),
-                });
-            }
-            return Err(RecordingError::FieldCount {
-                path: path.clone(),
-                location: location(),
-                line_fields: self.record.len(),
-                header_fields: n_cols,
-            });
-        }
-        for (i, (field, dst)) in self.record.iter().zip(self.row.iter_mut()).enumerate() {
-            let col = &plan.columns[i];
-            let mut text = field.trim_ascii();
-            let unquoted;
-            if text.first() == Some(&b'"') {
-                unquoted = clean_cell(text);
-                text = &unquoted;
-            }
-            *dst = if text.is_empty() {
-                if col.required && !(plan.allow_bad_values && plan.time_column != Some(i)) {
-                    return Err(RecordingError::MissingValue {
-                        path: path.clone(),
-                        location: location(),
-                        column: col.label(),
-                        what: "empty cell",
-                    });
-                }
-                // Loggers leave cells empty when a channel drops out; kept as NaN so
-                // that the later stages see (and report) the gap.
-                f64::NAN
-            } else {
-                match fast_float2::parse::<f64, _>(text) {
-                    Ok(v) => v * col.factor,
-                    Err(_) => {
-                        return Err(RecordingError::BadNumber {
-                            path: path.clone(),
-                            location: location(),
-                            column: col.label(),
-                            text: String::from_utf8_lossy(text).into_owned(),
-                        });
-                    }
-                }
-            };
-        }
-        self.checker.check_row(plan, &self.row, location)
-    }
-
     /// Reads up to `max_rows` rows; `None` at the end of the file.
     pub fn next_chunk(&mut self, max_rows: usize) -> Result<Option<Recording>, RecordingError> {
         if self.done {
             return Ok(None);
         }
         while self.builder.rows() < max_rows {
-            let line_no = match self.rows.read_byte_record(&mut self.record) {
-                Ok(false) => {
+            if self.overflow.is_some() {
+                self.next_overflow_row()?;
+                continue;
+            }
+            let (result, resplit) = match self.rows.read_byte_record() {
+                Ok(None) => {
                     self.done = true;
                     break;
                 }
-                // The line of the record's last byte (its line break): where a record
-                // starts, the `csv` crate counts the blank lines before it in.
-                Ok(true) => {
-                    let end = self.rows.position().byte();
-                    self.header_line + 1 + self.rows.get_mut().line_of(end.saturating_sub(1))
+                Ok(Some(record)) => {
+                    let slice = record.as_slice();
+                    if memchr::memchr3(b'"', b'\r', b'\n', slice).is_some() {
+                        let mut bytes = slice.to_vec();
+                        bytes.push(b'\n');
+                        (Ok(false), Some(bytes))
+                    } else if record.len() == 1 && slice.trim_ascii().is_empty() {
+                        // A line of spaces is a blank line.
+                        continue;
+                    } else {
+                        let first = record.get(0).unwrap_or_default();
+                        let r = parse_row(
+                            &self.plan,
+                            &mut self.row,
+                            &mut self.checker,
+                            record.len(),
+                            first,
+                            record.iter(),
+                        );
+                        (r.map(|()| true), None)
+                    }
                 }
                 Err(e) => {
-                    let end = self.rows.position().byte();
-                    let line_no =
-                        self.header_line + 1 + self.rows.get_mut().line_of(end.saturating_sub(1));
-                    let e = match e.into_kind() {
-                        csv::ErrorKind::Io(e) => {
-                            return Err(RecordingError::io(&self.plan.path, "cannot read", e));
+                    return Err(match e.into_kind() {
+                        simd_csv::ErrorKind::Io(e) => {
+                            RecordingError::io(&self.plan.path, "cannot read", e)
                         }
                         other => RecordingError::Csv {
                             path: self.plan.path.clone(),
-                            location: Location::Line(line_no),
+                            location: Location::Line(self.line_of_last_record()),
                             message: format!("the row cannot be split into cells: {other:?}"),
                         },
-                    };
-                    if self.skip_bad_rows {
-                        self.report.skip(e);
-                        continue;
-                    }
-                    return Err(e);
+                    });
                 }
             };
-            // A line of spaces is a blank line.
-            if self.record.len() == 1 && self.record[0].trim_ascii().is_empty() {
+            // The line of the record's last byte (its line break), known once the
+            // splitter has let go of the record; for a record split again, the line
+            // of its first byte, counted back from there.
+            let line_no = self.line_of_last_record();
+            if let Some(bytes) = resplit {
+                let breaks = memchr::memchr_iter(b'\n', &bytes).count() as u64;
+                let bytes_lines = memchr::memchr_iter(b'\n', &bytes)
+                    .map(|i| i as u64)
+                    .collect();
+                self.overflow = Some(Overflow {
+                    rows: csv_builder().from_reader(Cursor::new(bytes)),
+                    first_line: line_no + 1 - breaks,
+                    bytes_lines,
+                });
                 continue;
             }
-            match self.parse_row(line_no) {
-                Ok(()) => {
-                    for (dst, &v) in self.builder.values.iter_mut().zip(&self.row) {
-                        dst.push(v);
-                    }
-                }
-                Err(e) if self.skip_bad_rows => self.report.skip(e),
-                Err(e) => return Err(e),
-            }
+            self.accept(result, line_no)?;
         }
         if self.done && self.builder.rows() == 0 {
             return Ok(None);
         }
         Ok(Some(self.builder.take(&self.plan)))
     }
+
+    /// File line of the last byte of the record just read.
+    fn line_of_last_record(&mut self) -> u64 {
+        let end = self.rows.position();
+        self.header_line + 1 + lines(&self.lines).line_of(end.saturating_sub(1))
+    }
+
+    /// Keeps the row just parsed (`Ok(true)`), or skips or returns its error, which is
+    /// given `line_no`.
+    fn accept(
+        &mut self,
+        result: Result<bool, RecordingError>,
+        line_no: u64,
+    ) -> Result<(), RecordingError> {
+        match result {
+            Ok(false) => Ok(()),
+            Ok(true) => {
+                for (dst, &v) in self.builder.values.iter_mut().zip(&self.row) {
+                    dst.push(v);
+                }
+                Ok(())
+            }
+            Err(mut e) => {
+                if let Some(l) = e.location_mut() {
+                    *l = Location::Line(line_no);
+                }
+                if self.skip_bad_rows {
+                    self.report.skip(e);
+                    Ok(())
+                } else {
+                    Err(e)
+                }
+            }
+        }
+    }
+
+    /// Reads the next row of the record being split again.
+    fn next_overflow_row(&mut self) -> Result<(), RecordingError> {
+        let Some(o) = self.overflow.as_mut() else {
+            return Ok(());
+        };
+        let result = match o.rows.read_byte_record(&mut self.record) {
+            Ok(false) => {
+                self.overflow = None;
+                return Ok(());
+            }
+            Ok(true) => {
+                if self.record.len() == 1 && self.record[0].trim_ascii().is_empty() {
+                    Ok(false)
+                } else {
+                    let first = self.record.get(0).unwrap_or_default();
+                    parse_row(
+                        &self.plan,
+                        &mut self.row,
+                        &mut self.checker,
+                        self.record.len(),
+                        first,
+                        self.record.iter(),
+                    )
+                    .map(|()| true)
+                }
+            }
+            Err(e) => Err(RecordingError::Csv {
+                path: self.plan.path.clone(),
+                location: Location::Line(0),
+                message: format!("the row cannot be split into cells: {:?}", e.kind()),
+            }),
+        };
+        // The line of the row's last byte, as for the other rows.
+        let end = o.rows.position().byte().saturating_sub(1);
+        let before = o.bytes_lines.partition_point(|&b| b < end) as u64;
+        let line_no = o.first_line + before;
+        self.accept(result, line_no)
+    }
+}
+
+/// Parses one record into `row` and checks it. Errors carry line 0: the caller knows
+/// the line only once the splitter lets go of the record.
+fn parse_row<'c>(
+    plan: &Plan,
+    row: &mut [f64],
+    checker: &mut Checker,
+    n_fields: usize,
+    first: &[u8],
+    fields: impl Iterator<Item = &'c [u8]>,
+) -> Result<(), RecordingError> {
+    let path = &plan.path;
+    let location = || Location::Line(0);
+    let n_cols = plan.columns.len();
+    if n_fields != n_cols {
+        if first.trim_ascii_start().starts_with(b"#") {
+            return Err(RecordingError::Csv {
+                path: path.clone(),
+                location: location(),
+                message: "`#` lines are allowed only before the header; move it up or delete it"
+                    .into(),
+            });
+        }
+        return Err(RecordingError::FieldCount {
+            path: path.clone(),
+            location: location(),
+            line_fields: n_fields,
+            header_fields: n_cols,
+        });
+    }
+    for (i, (field, dst)) in fields.zip(row.iter_mut()).enumerate() {
+        let col = &plan.columns[i];
+        let mut text = field.trim_ascii();
+        let unquoted;
+        if text.first() == Some(&b'"') {
+            unquoted = clean_cell(text);
+            text = &unquoted;
+        }
+        *dst = if text.is_empty() {
+            if col.required && !(plan.allow_bad_values && plan.time_column != Some(i)) {
+                return Err(RecordingError::MissingValue {
+                    path: path.clone(),
+                    location: location(),
+                    column: col.label(),
+                    what: "empty cell",
+                });
+            }
+            // Loggers leave cells empty when a channel drops out; kept as NaN so that
+            // the later stages see (and report) the gap.
+            f64::NAN
+        } else {
+            match fast_float2::parse::<f64, _>(text) {
+                Ok(v) => v * col.factor,
+                Err(_) => {
+                    return Err(RecordingError::BadNumber {
+                        path: path.clone(),
+                        location: location(),
+                        column: col.label(),
+                        text: String::from_utf8_lossy(text).into_owned(),
+                    });
+                }
+            }
+        };
+    }
+    checker.check_row(plan, row, location)
 }
 
 /// Reads a whole CSV recording.

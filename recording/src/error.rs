@@ -231,4 +231,19 @@ impl RecordingError {
             source,
         }
     }
+
+    /// Where in the file the error is, for the errors about one place: lets a reader
+    /// that learns the line only after parsing a row set it then.
+    pub(crate) fn location_mut(&mut self) -> Option<&mut Location> {
+        use RecordingError::*;
+        match self {
+            Csv { location, .. }
+            | BadMetadata { location, .. }
+            | FieldCount { location, .. }
+            | BadNumber { location, .. }
+            | MissingValue { location, .. }
+            | NonIncreasingTime { location, .. } => Some(location),
+            _ => None,
+        }
+    }
 }
