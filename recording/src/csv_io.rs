@@ -107,6 +107,8 @@ pub struct CsvReader<R: Read> {
     plan: Plan,
     rows: simd_csv::ZeroCopyReader<LineEnds<Rest<R>>>,
     lines: SharedLines,
+    /// Records read since the line ends were last looked up.
+    since_lookup: u32,
     overflow: Option<Overflow>,
     /// File line of the header: line offsets count from the one after it.
     header_line: u64,
@@ -259,6 +261,7 @@ impl<R: Read> CsvReader<R> {
                     state: lines.clone(),
                 }),
             lines,
+            since_lookup: 0,
             overflow: None,
             header_line: line_no,
             record: csv::ByteRecord::new(),
@@ -334,11 +337,16 @@ impl<R: Read> CsvReader<R> {
                     });
                 }
             };
-            // The line of the record's last byte (its line break), known once the
-            // splitter has let go of the record; for a record split again, the line
-            // of its first byte, counted back from there.
-            let line_no = self.line_of_last_record();
+            // Errors name the line of the record's last byte (its line break), known
+            // once the splitter has let go of the record; it is looked up only for
+            // errors, and every 4096 rows to let go of the line ends passed.
+            self.since_lookup += 1;
+            if self.since_lookup >= 4096 {
+                self.line_of_last_record();
+            }
             if let Some(bytes) = resplit {
+                // A record split again: its rows' lines count on from its first line.
+                let line_no = self.line_of_last_record();
                 let breaks = memchr::memchr_iter(b'\n', &bytes).count() as u64;
                 let bytes_lines = memchr::memchr_iter(b'\n', &bytes)
                     .map(|i| i as u64)
@@ -350,7 +358,7 @@ impl<R: Read> CsvReader<R> {
                 });
                 continue;
             }
-            self.accept(result, line_no)?;
+            self.accept(result, None)?;
         }
         if self.done && self.builder.rows() == 0 {
             return Ok(None);
@@ -360,16 +368,17 @@ impl<R: Read> CsvReader<R> {
 
     /// File line of the last byte of the record just read.
     fn line_of_last_record(&mut self) -> u64 {
+        self.since_lookup = 0;
         let end = self.rows.position();
         self.header_line + 1 + lines(&self.lines).line_of(end.saturating_sub(1))
     }
 
     /// Keeps the row just parsed (`Ok(true)`), or skips or returns its error, which is
-    /// given `line_no`.
+    /// given `line_no` (by default the line of the record just read).
     fn accept(
         &mut self,
         result: Result<bool, RecordingError>,
-        line_no: u64,
+        line_no: Option<u64>,
     ) -> Result<(), RecordingError> {
         match result {
             Ok(false) => Ok(()),
@@ -380,6 +389,10 @@ impl<R: Read> CsvReader<R> {
                 Ok(())
             }
             Err(mut e) => {
+                let line_no = match line_no {
+                    Some(l) => l,
+                    None => self.line_of_last_record(),
+                };
                 if let Some(l) = e.location_mut() {
                     *l = Location::Line(line_no);
                 }
@@ -429,7 +442,7 @@ impl<R: Read> CsvReader<R> {
         let end = o.rows.position().byte().saturating_sub(1);
         let before = o.bytes_lines.partition_point(|&b| b < end) as u64;
         let line_no = o.first_line + before;
-        self.accept(result, line_no)
+        self.accept(result, Some(line_no))
     }
 }
 

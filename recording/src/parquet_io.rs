@@ -27,6 +27,7 @@ use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchR
 use parquet::basic::Compression;
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
+use parquet::file::reader::Length;
 use pmtemp_tables::recording::Recording;
 
 use crate::csv_io::channels_matching;
@@ -65,6 +66,9 @@ pub struct ParquetReader {
     checker: Checker,
     rows: u64,
     done: bool,
+    /// Rows the footer claims, at most one per byte of the file (a damaged footer may
+    /// claim billions).
+    claimed_rows: usize,
 }
 
 impl ParquetReader {
@@ -80,8 +84,10 @@ impl ParquetReader {
         path: &Path,
         opts: &ReadOptions,
     ) -> Result<Self, RecordingError> {
+        let file_len = input.len();
         let builder =
             ParquetRecordBatchReaderBuilder::try_new(input).map_err(|e| parquet_error(path, e))?;
+        let claimed_rows = builder.metadata().file_metadata().num_rows();
         let metadata: Vec<(String, String)> = builder
             .metadata()
             .file_metadata()
@@ -119,6 +125,9 @@ impl ParquetReader {
             checker: Checker::default(),
             rows: 0,
             done: false,
+            claimed_rows: usize::try_from(claimed_rows)
+                .unwrap_or(0)
+                .min(usize::try_from(file_len).unwrap_or(usize::MAX)),
         })
     }
 
@@ -240,6 +249,8 @@ fn append_f64(dst: &mut Vec<f64>, column: &ArrayRef, factor: f64) {
 /// Reads a whole Parquet recording.
 pub fn read_parquet_file(path: &Path, opts: &ReadOptions) -> Result<Recording, RecordingError> {
     let mut r = ParquetReader::open(path, opts)?;
+    // Room for every row up front, so that the columns are not moved as they grow.
+    r.builder.reserve(r.claimed_rows);
     Ok(match r.next_chunk(usize::MAX)? {
         Some(rec) => rec,
         None => r.builder.take(&r.plan),

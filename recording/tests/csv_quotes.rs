@@ -1,0 +1,100 @@
+//! Rows with quotes or carriage returns inside take the `csv` crate's path (see
+//! `CsvReader`): they read as they did before `simd-csv` split the other rows, and the
+//! lines named in errors stay the lines an editor shows, also after such a row.
+
+use std::path::Path;
+
+use pmtemp_recording::csv_io::{read_csv, read_csv_counting};
+use pmtemp_recording::{ReadOptions, RecordingError};
+
+const HEADER: &str = "t_s,id_a,iq_a,vd_ref_v,vq_ref_v,omega_e_rad_s\n";
+
+fn read(body: &str, skip: bool) -> Result<(Vec<f64>, u64, Option<String>), RecordingError> {
+    let opts = ReadOptions {
+        skip_bad_rows: skip,
+        ..ReadOptions::default()
+    };
+    let text = format!("{HEADER}{body}");
+    read_csv_counting(text.as_bytes(), Path::new("q.csv"), &opts).map(|(r, report)| {
+        (
+            r.t_s,
+            report.skipped_rows,
+            report.first_skipped.map(|e| e.to_string()),
+        )
+    })
+}
+
+#[test]
+fn a_stray_quote_mid_cell_spoils_its_row_only() {
+    let body = "0,1,2,3,4,5\n0.1,1\"x,2,3,4,5\n0.2,1,2,3,4,5\n0.3,1,2,3,4,5\n";
+    let e = read(body, false).unwrap_err().to_string();
+    assert!(
+        e.contains("q.csv: line 3, column `id_a`: `1\"x` is not a number"),
+        "{e}"
+    );
+    let (t, skipped, first) = read(body, true).unwrap();
+    assert_eq!(t, vec![0.0, 0.2, 0.3]);
+    assert_eq!(skipped, 1);
+    assert!(first.unwrap().contains("line 3"));
+}
+
+#[test]
+fn a_quoted_cell_over_two_lines_is_one_bad_cell_and_later_lines_count_on() {
+    let body = "0,1,2,3,4,5\n0.1,\"1\n2\",2,3,4,5\n0.2,1,2,3,4,5\n\n0.3,x,2,3,4,5\n";
+    let (t, skipped, first) = read(body, true).unwrap();
+    assert_eq!(t, vec![0.0, 0.2]);
+    assert_eq!(skipped, 2);
+    assert!(
+        first.as_deref().unwrap().contains("line 4, column `id_a`"),
+        "{first:?}"
+    );
+    let e = read("0,1,2,3,4,5\n0.1,\"1\n2\",2,3,4,5\n", false).unwrap_err();
+    assert!(e.to_string().contains("line 4"), "{e}");
+    // After a quoted row and a blank line, the line is still the one an editor shows.
+    let e = read("0,1,2,3,4,5\n\"0.1\",1,2,3,4,5\n\n0.3,x,2,3,4,5\n", false).unwrap_err();
+    assert!(e.to_string().contains("line 5, column `id_a`"), "{e}");
+}
+
+#[test]
+fn quoted_cells_and_a_lone_carriage_return() {
+    let (t, skipped, _) = read(
+        "\"0\",\"1\",2,3,4,5\r0.1,1,2,3,4,5\r\n0.2,1,2,3,4,\"5\"",
+        false,
+    )
+    .unwrap();
+    assert_eq!((t, skipped), (vec![0.0, 0.1, 0.2], 0));
+}
+
+#[test]
+fn an_unclosed_quote_runs_to_the_end_of_the_file() {
+    let body = "0,1,2,3,4,5\n0.1,\"1,2,3,4,5\n0.2,1,2,3,4,5\n";
+    let e = read(body, false).unwrap_err();
+    assert!(
+        matches!(e, RecordingError::FieldCount { .. }) && e.to_string().contains("line 4"),
+        "{e}"
+    );
+}
+
+#[test]
+fn long_files_keep_their_line_numbers() {
+    let mut body = String::new();
+    for k in 0..20_000 {
+        body.push_str(&format!("{k},1,2,3,4,5\n"));
+        if k % 7 == 0 {
+            body.push('\n');
+        }
+    }
+    body.push_str("20000,1,2,3,4,x\n");
+    let lines = 1 + body.lines().count();
+    let e = read_csv(
+        format!("{HEADER}{body}").as_bytes(),
+        Path::new("q.csv"),
+        &ReadOptions::default(),
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string()
+            .contains(&format!("line {lines}, column `omega_e_rad_s`")),
+        "{e}"
+    );
+}
