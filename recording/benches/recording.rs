@@ -1,7 +1,7 @@
 //! Recording read/write throughput, in rows per second, to extrapolate to one hour of
 //! 10 kHz capture (36 M rows; the calibration budget for that is 60 s in total).
 //!
-//! `cargo bench -p pmtemp-recording --bench recording`
+//! `cargo bench --workspace --bench recording`
 //!
 //! Every read is measured twice: wall-clock time (criterion's default) and the bench
 //! thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`, groups `.../thread_cpu`), which leaves
@@ -132,7 +132,7 @@ fn reads<M: Measurement + 'static>(c: &mut Criterion<M>, clock: &str) {
     g.bench_function("old_reader_200k_rows_13_columns", |b| {
         b.iter(|| black_box(old_csv::read(&text[..]).expect("old reader")))
     });
-    g.bench_function("csv_crate_200k_rows_13_columns", |b| {
+    g.bench_function("simd_csv_200k_rows_13_columns", |b| {
         b.iter(|| {
             black_box(pmtemp_recording::csv_io::read_csv(&text[..], &csv, &opts).expect("read csv"))
         })
