@@ -162,7 +162,7 @@ pub fn write(path: &Path, rec: &Recording) -> Result<(), RecordingError> {
 }
 
 enum ReaderInner {
-    Csv(CsvReader<File>),
+    Csv(Box<CsvReader<File>>),
     Binary(BinaryReader<BufReader<File>>),
     Parquet(Box<ParquetReader>),
     /// A format read whole (MDF4), handed out in chunks.
@@ -213,7 +213,7 @@ impl RecordingReader {
         let format = Format::from_path(path)?;
         let file = File::open(path).map_err(|e| RecordingError::io(path, "cannot open", e))?;
         let inner = match format {
-            Format::Csv => ReaderInner::Csv(CsvReader::new(file, path, opts)?),
+            Format::Csv => ReaderInner::Csv(Box::new(CsvReader::new(file, path, opts)?)),
             Format::Parquet => {
                 ReaderInner::Parquet(Box::new(ParquetReader::new(file, path, opts)?))
             }

@@ -27,7 +27,6 @@ use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchR
 use parquet::basic::Compression;
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
-use parquet::file::reader::Length;
 use pmtemp_tables::recording::Recording;
 
 use crate::csv_io::channels_matching;
