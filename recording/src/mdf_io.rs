@@ -58,7 +58,7 @@ fn rate_text(t: &[f64]) -> String {
 fn groups(bytes: Vec<u8>, path: &Path) -> Result<Vec<Group>, RecordingError> {
     let file_len = bytes.len() as u64;
     let parse = std::panic::catch_unwind(move || -> Result<Vec<Group>, String> {
-        let mdf = MDF::from_bytes(bytes).map_err(|e| e.to_string())?;
+        let mdf = MDF::from_bytes(bytes).map_err(|e| decoder_message(&e))?;
         let mut out = Vec::new();
         for (g, group) in mdf.channel_groups().iter().enumerate() {
             let cg = &group.raw_channel_group().block;
@@ -82,7 +82,7 @@ fn groups(bytes: Vec<u8>, path: &Path) -> Result<Vec<Group>, RecordingError> {
             };
             let time_s = master
                 .values_as_f64()
-                .map_err(|e| format!("{label}, time: {e}"))?;
+                .map_err(|e| format!("{label}, time: {}", decoder_message(&e)))?;
             let mut channels = Vec::new();
             for ch in group.channels() {
                 if matches!(ch.block().channel_type, 2 | 3) {
@@ -90,11 +90,11 @@ fn groups(bytes: Vec<u8>, path: &Path) -> Result<Vec<Group>, RecordingError> {
                 }
                 let name = ch
                     .name()
-                    .map_err(|e| format!("{label}: {e}"))?
+                    .map_err(|e| format!("{label}: {}", decoder_message(&e)))?
                     .unwrap_or_default();
                 let values = ch
                     .values_as_f64()
-                    .map_err(|e| format!("{label}, channel `{name}`: {e}"))?;
+                    .map_err(|e| format!("{label}, channel `{name}`: {}", decoder_message(&e)))?;
                 if values.len() != time_s.len() {
                     return Err(format!(
                         "{label}, channel `{name}` has {} values for {} time stamps",
@@ -119,6 +119,19 @@ fn groups(bytes: Vec<u8>, path: &Path) -> Result<Vec<Group>, RecordingError> {
             path,
             "not a readable MDF4 file: the MDF4 decoder (mf4-rs) failed on it; the file is damaged or uses a feature it does not know".into(),
         )),
+    }
+}
+
+/// What the decoder says, without the decoder's own source location (which its
+/// "buffer too small" message carries).
+fn decoder_message(e: &mf4_rs::error::MdfError) -> String {
+    match e {
+        mf4_rs::error::MdfError::TooShortBuffer {
+            actual, expected, ..
+        } => format!(
+            "a block needs {expected} bytes where {actual} are left: the file is cut short or damaged"
+        ),
+        other => other.to_string(),
     }
 }
 

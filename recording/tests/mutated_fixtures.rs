@@ -268,7 +268,7 @@ fn the_undamaged_fixtures_read() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(192))]
+    #![proptest_config(ProptestConfig::with_cases(512))]
 
     #[test]
     fn damaged_csv_never_panics(d in damages()) {
@@ -315,4 +315,16 @@ proptest! {
             read_checked(format, &b);
         }
     }
+}
+
+/// The MDF4 decoder's "buffer too small" message names its own source file; ours does
+/// not pass that on.
+#[test]
+fn a_cut_mdf4_file_says_so_without_the_decoders_source_location() {
+    let b = &MF4[..MF4.len() / 2];
+    let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
+    let e = read_mdf(b.to_vec(), Path::new("cut.mf4"), &ReadOptions::default()).unwrap_err();
+    let text = e.to_string();
+    assert!(text.starts_with("cut.mf4: "), "{text}");
+    assert!(!text.contains(".rs:"), "{text}");
 }
