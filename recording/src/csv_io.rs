@@ -209,6 +209,15 @@ impl<R: Read> CsvReader<R> {
             if trimmed.is_empty() {
                 continue;
             }
+            // Lines ended by a lone `\r` (old Mac text) would make the whole file one
+            // line and read as an empty recording.
+            if trimmed.contains('\r') {
+                return Err(RecordingError::Csv {
+                    path: path.to_path_buf(),
+                    location: Location::Line(line_no),
+                    message: "the lines end with a lone carriage return (`\\r`, old Mac text); re-save the file with LF or CRLF line ends".into(),
+                });
+            }
             if let Some(rest) = trimmed.strip_prefix('#') {
                 metadata.push(parse_metadata_line(rest));
                 continue;

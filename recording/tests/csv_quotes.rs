@@ -98,3 +98,19 @@ fn long_files_keep_their_line_numbers() {
         "{e}"
     );
 }
+
+#[test]
+fn lines_ended_by_a_lone_carriage_return_are_refused_not_read_as_empty() {
+    let text = "# pole_pairs=4\rt_s,id_a,iq_a,vd_ref_v,vq_ref_v,omega_e_rad_s\r0,1,2,3,4,5\r";
+    let e = read_csv(
+        text.as_bytes(),
+        Path::new("mac.csv"),
+        &ReadOptions::default(),
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string()
+            .starts_with("mac.csv: line 1: the lines end with a lone carriage return"),
+        "{e}"
+    );
+}
