@@ -56,11 +56,19 @@
 //! 10. **Fusion** (`fusion = true`, the default; [`crate::fusion`]). Every
 //!     `fusion_interval_s` the usable raw values of the block are averaged into one
 //!     measurement of the magnet temperature, with the scatter of successive block
-//!     means as its variance; a Kalman filter over the thermal model of the table file
+//!     means as its random variance and the mean per-sample systematic sigma (below)
+//!     as its systematic one; a Kalman filter over the thermal model of the table file
 //!     (or a random walk when there is none) predicts across the block and takes the
-//!     measurement, and the winding sensor when the drive has one. At standstill, at
-//!     low speed, in transients and across gaps the thermal model carries the estimate
-//!     alone (`PREDICTED`), and its variance grows.
+//!     measurement, and the winding sensor when the drive has one. The systematic part
+//!     is a consider parameter of the filter whose local share decorrelates with the
+//!     distance between operating points (`SYSTEMATIC_SPEED_LENGTH_RAD_S`,
+//!     `SYSTEMATIC_CURRENT_LENGTH_A`, about a table cell): staying at one point does not
+//!     average it away, moving to a better point replaces it. The mean innovation
+//!     over `TRACKING_WINDOW_S` measures the filter's lag behind a heating the thermal
+//!     model did not foresee; it is added to the error bar and, as process noise, lets
+//!     the filter catch up. At standstill, at low speed, in transients and across gaps
+//!     the thermal model carries the estimate alone (`PREDICTED`), and its variance
+//!     grows.
 //!
 //! ## What is output
 //! * `flags`: every reason that applies to this sample, and `VALID` when the output
@@ -78,11 +86,11 @@
 //!   table's `sigma_v` — cross-validated by calibration, raised by `pmtemp diagnose` to
 //!   the error held out on other recordings — weighted in blend mode and, beyond an
 //!   axis, grown with the extrapolation distance to twice its value at the range
-//!   margin; and the parameter set's
-//!   `parameter_sigma_pct`) in quadrature, low-passed like the estimate (the errors it
-//!   describes are systematic and do not average out); with fusion the filter's own
-//!   variance is added to it in quadrature, so it grows while the thermal model
-//!   predicts alone.
+//!   margin; and the parameter set's `parameter_sigma_pct`) in quadrature. With fusion
+//!   it is the filter's variance of Tm, which holds that systematic part as it was
+//!   weighted into the estimate, plus the observed lag in quadrature; it grows while
+//!   the thermal model predicts alone. Without fusion the systematic part is
+//!   low-passed like the estimate.
 //! * `t_magnet_raw_c`, `t_magnet_per_table_c[..table_count]`: eq. (3) of this sample,
 //!   also under `TRANSIENT` and `OUT_OF_RANGE` (for diagnosis); NaN when eq. (3) was not
 //!   evaluated (`OUT_OF_ORDER`, `BAD_INPUT` from the sample's own values, `LOW_SPEED`);
@@ -150,7 +158,7 @@ pub struct EstimatorConfig {
     /// Measurement interval of the fusion filter (default 20 ms).
     pub fusion_interval_s: f64,
     /// Largest one-sigma uncertainty with which a fused estimate is still `VALID`
-    /// (default 5 °C).
+    /// (default 2 °C: a `VALID` estimate is then within about 4 °C at two sigma).
     pub max_valid_uncertainty_c: f64,
     /// Random-walk noise of the magnet temperature when the table file has no
     /// thermal model, K²/s (default 0.05: the error bar grows by 1.7 °C in 60 s).
@@ -213,7 +221,7 @@ impl Default for EstimatorConfig {
             plausibility_filter_time_constant_s: 0.01,
             fusion: true,
             fusion_interval_s: 0.02,
-            max_valid_uncertainty_c: 5.0,
+            max_valid_uncertainty_c: 2.0,
             prediction_noise_k2_per_s: 0.05,
             heating_rate_noise_k2_per_s3: 1e-4,
             heating_rate_correlation_s: 30.0,
@@ -547,6 +555,10 @@ struct Block {
     sigma_sum_c: f64,
     omega_abs_sum_rad_s: f64,
     current_sq_sum_a2: f64,
+    /// Operating point of the usable samples (where the voltage model measured).
+    usable_omega_sum_rad_s: f64,
+    usable_id_sum_a: f64,
+    usable_iq_sum_a: f64,
     winding_sum_c: f64,
     winding_count: u32,
     coolant_sum_c: f64,
@@ -567,8 +579,12 @@ struct Fusion {
     previous_block_mean_c: f64,
     /// Variance of one block mean, from the scatter of successive ones, K².
     block_var_k2: f64,
-    /// The voltage model's systematic one-sigma error, low-passed.
-    systematic_sigma_c: f64,
+    /// Operating point (|ωe|, id, iq) of the last measurement (NaN: none).
+    measured_at: [f64; 3],
+    /// Mean innovation of the recent measurements, K: zero while the filter follows
+    /// the magnet; a lag behind a heating the thermal model did not foresee shows here
+    /// before anywhere else, and is part of the error bar.
+    innovation_mean_c: f64,
     /// Last coolant temperature seen (NaN: none yet).
     coolant_c: f64,
     output_c: f64,
@@ -584,7 +600,8 @@ impl Fusion {
             last_measurement_ns: 0,
             previous_block_mean_c: f64::NAN,
             block_var_k2: f64::NAN,
-            systematic_sigma_c: f64::NAN,
+            measured_at: [f64::NAN; 3],
+            innovation_mean_c: 0.0,
             coolant_c: f64::NAN,
             output_c: f64::NAN,
             output_sigma_c: f64::NAN,
@@ -805,6 +822,8 @@ impl Estimator {
             result.usable = true;
             result.raw_c = raw_c;
             result.sigma_c = uncertainty_c;
+            result.id_a = id_a;
+            result.iq_a = iq_a;
         }
         result.flags = flag_bits;
         result
@@ -1203,6 +1222,9 @@ impl Estimator {
             b.raw_sum_c += e.raw_c;
             b.raw_sq_sum_c2 += e.raw_c * e.raw_c;
             b.sigma_sum_c += e.sigma_c;
+            b.usable_omega_sum_rad_s += e.omega_abs_rad_s;
+            b.usable_id_sum_a += e.id_a;
+            b.usable_iq_sum_a += e.iq_a;
         }
         if e.thermal_ok {
             b.omega_abs_sum_rad_s += e.omega_abs_rad_s;
@@ -1262,14 +1284,6 @@ impl Estimator {
             let n = block.usable as f64;
             let sample_var = (block.raw_sq_sum_c2 / n - mean_c * mean_c).max(0.0) / n;
             let block_sigma = block.sigma_sum_c / n;
-            fu.systematic_sigma_c = if fu.systematic_sigma_c.is_finite() {
-                let gain = (cfg.fusion_interval_s
-                    / cfg.filter_time_constant_s.max(cfg.fusion_interval_s))
-                .min(1.0);
-                fu.systematic_sigma_c + gain * (block_sigma - fu.systematic_sigma_c)
-            } else {
-                block_sigma
-            };
             // Successive block means scatter by the noise and the ripple left in them;
             // their half squared difference estimates a block mean's variance.
             if fu.previous_block_mean_c.is_finite() {
@@ -1281,33 +1295,60 @@ impl Estimator {
                     v
                 };
             }
-            // The voltage model's systematic error at this operating point is part of
-            // the measurement's variance: where it is large (low speed, far from the
-            // calibration conditions) the thermal model keeps the estimate.
+            // The random part only: the voltage model's systematic error at this
+            // operating point (`block_sigma`) is carried by the filter's consider
+            // parameters, because it does not average away.
             let r = sample_var
                 .max(if fu.block_var_k2.is_finite() {
                     fu.block_var_k2
                 } else {
                     sample_var
                 })
-                .max(MIN_BLOCK_VAR_K2)
-                + block_sigma * block_sigma;
+                .max(MIN_BLOCK_VAR_K2);
+            let at = [
+                block.usable_omega_sum_rad_s / n,
+                block.usable_id_sum_a / n,
+                block.usable_iq_sum_a / n,
+            ];
             if fu.filter.is_ready() {
                 let dt_s = ts.saturating_sub(fu.filter_time_ns) as f64 * 1e-9;
                 fu.filter.predict(dt_s, &inputs);
                 if let Some(w) = winding {
                     fu.filter.update_winding(w, cfg.winding_sensor_var_k2);
                 }
-                fu.filter.update_magnet(mean_c, r);
+                // The tables' error is a smooth function of the operating point: the
+                // same at the same point however long the drive stays there, unrelated
+                // a few grid cells away.
+                let distance = (at[0] - fu.measured_at[0]).abs() / SYSTEMATIC_SPEED_LENGTH_RAD_S
+                    + (at[1] - fu.measured_at[1]).abs() / SYSTEMATIC_CURRENT_LENGTH_A
+                    + (at[2] - fu.measured_at[2]).abs() / SYSTEMATIC_CURRENT_LENGTH_A;
+                let rho = if distance.is_finite() {
+                    (-distance).exp()
+                } else {
+                    0.0
+                };
+                let innovation = mean_c - fu.filter.magnet_c();
+                let gain = (cfg.fusion_interval_s / TRACKING_WINDOW_S).min(1.0);
+                fu.innovation_mean_c += gain * (innovation - fu.innovation_mean_c);
+                // A lag of m kelvin over the window asks for m²/window of process noise:
+                // the filter then follows a heating its thermal model does not foresee,
+                // and lets go of the extra noise once it has caught up.
+                fu.filter
+                    .set_lag_noise(fu.innovation_mean_c * fu.innovation_mean_c / TRACKING_WINDOW_S);
+                fu.filter.update_magnet(mean_c, r, block_sigma, rho);
             } else {
-                fu.filter.start(mean_c, r, winding);
+                fu.filter.start(mean_c, r, block_sigma, winding);
+                fu.innovation_mean_c = 0.0;
             }
+            fu.measured_at = at;
             fu.filter_time_ns = ts;
             fu.last_measurement_ns = ts;
             fu.previous_block_mean_c = mean_c;
         } else {
             fu.previous_block_mean_c = f64::NAN;
             if fu.filter.is_ready() {
+                // Without measurements there is no lag to follow.
+                fu.filter.set_lag_noise(0.0);
                 let dt_s = ts.saturating_sub(fu.filter_time_ns) as f64 * 1e-9;
                 fu.filter.predict(dt_s, &inputs);
                 if let Some(w) = winding {
@@ -1317,13 +1358,9 @@ impl Estimator {
             }
         }
         if fu.filter.is_ready() {
-            let sys = if fu.systematic_sigma_c.is_finite() {
-                fu.systematic_sigma_c
-            } else {
-                0.0
-            };
             fu.output_c = fu.filter.magnet_c();
-            fu.output_sigma_c = (fu.filter.magnet_var_k2().max(0.0) + sys * sys).sqrt();
+            let lag = fu.innovation_mean_c;
+            fu.output_sigma_c = (fu.filter.magnet_var_k2().max(0.0) + lag * lag).sqrt();
         }
     }
 
@@ -1401,10 +1438,19 @@ struct Evaluated {
     thermal_ok: bool,
     omega_abs_rad_s: f64,
     current_sq_a2: f64,
+    /// The operating point's currents (when usable).
+    id_a: f64,
+    iq_a: f64,
 }
 
 /// Current beyond a table's id or iq axis that still counts as in range, A.
 const CURRENT_AXIS_TOLERANCE_A: f64 = 1.0;
+/// Distances in speed and current over which the voltage model's systematic error
+/// decorrelates (about a grid cell of the tables).
+const SYSTEMATIC_SPEED_LENGTH_RAD_S: f64 = 250.0;
+const SYSTEMATIC_CURRENT_LENGTH_A: f64 = 40.0;
+/// Window of the mean innovation that measures the filter's lag, s.
+const TRACKING_WINDOW_S: f64 = 3.0;
 /// Gain of the block-variance average (about 20 blocks).
 const BLOCK_VAR_GAIN: f64 = 0.05;
 
