@@ -64,7 +64,7 @@
 //!     distance between operating points (`SYSTEMATIC_SPEED_LENGTH_RAD_S`,
 //!     `SYSTEMATIC_CURRENT_LENGTH_A`, about a table cell): staying at one point does not
 //!     average it away, moving to a better point replaces it. The mean innovation
-//!     over `TRACKING_WINDOW_S` measures the filter's lag behind a heating the thermal
+//!     over `TRACKING_WINDOW_S` (4 s) measures the filter's lag behind a heating the thermal
 //!     model did not foresee; it is added to the error bar and, as process noise, lets
 //!     the filter catch up. At standstill, at low speed, in transients and across gaps
 //!     the thermal model carries the estimate alone (`PREDICTED`), and its variance
@@ -1330,11 +1330,13 @@ impl Estimator {
                 let innovation = mean_c - fu.filter.magnet_c();
                 let gain = (cfg.fusion_interval_s / TRACKING_WINDOW_S).min(1.0);
                 fu.innovation_mean_c += gain * (innovation - fu.innovation_mean_c);
-                // A lag of m kelvin over the window asks for m²/window of process noise:
-                // the filter then follows a heating its thermal model does not foresee,
-                // and lets go of the extra noise once it has caught up.
-                fu.filter
-                    .set_lag_noise(fu.innovation_mean_c * fu.innovation_mean_c / TRACKING_WINDOW_S);
+                // A lag of m kelvin over the window asks for LAG_NOISE_GAIN·m²/window of
+                // process noise: the filter then follows a heating its thermal model does
+                // not foresee, and lets go of the extra noise once it has caught up.
+                fu.filter.set_lag_noise(
+                    LAG_NOISE_GAIN * fu.innovation_mean_c * fu.innovation_mean_c
+                        / TRACKING_WINDOW_S,
+                );
                 fu.filter.update_magnet(mean_c, r, block_sigma, rho);
             } else {
                 fu.filter.start(mean_c, r, block_sigma, winding);
@@ -1450,7 +1452,12 @@ const CURRENT_AXIS_TOLERANCE_A: f64 = 1.0;
 const SYSTEMATIC_SPEED_LENGTH_RAD_S: f64 = 250.0;
 const SYSTEMATIC_CURRENT_LENGTH_A: f64 = 40.0;
 /// Window of the mean innovation that measures the filter's lag, s.
-const TRACKING_WINDOW_S: f64 = 3.0;
+const TRACKING_WINDOW_S: f64 = 4.0;
+/// Process noise per squared lag and window (see `run_filter`). Measured on
+/// `validate-wide` (heating 1.5 K/s) without a thermal model: gain 1 left the estimate
+/// 3.4 °C behind, 4 keeps it within 3 °C; 5 and more start to follow the drive
+/// cycle's operating-point jumps (coverage at 10 kHz 95.5 → 94 %).
+const LAG_NOISE_GAIN: f64 = 4.0;
 /// Gain of the block-variance average (about 20 blocks).
 const BLOCK_VAR_GAIN: f64 = 0.05;
 
