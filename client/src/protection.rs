@@ -115,8 +115,9 @@ pub struct ProtectionConfig {
     pub uncertainty_margin_sigmas: f64,
     /// A fresh estimate whose `uncertainty_c` (one sigma, °C) exceeds this is not used:
     /// fail-safe with [`Reason::UncertaintyTooLarge`] (finite, > 0; default
-    /// [`ProtectionConfig::DEFAULT_MAX_UNCERTAINTY_C`], the estimator's own default limit
-    /// for `VALID`).
+    /// [`ProtectionConfig::DEFAULT_MAX_UNCERTAINTY_C`]; a second line behind the
+    /// estimator, which stops flagging `VALID` above its own `max_valid_uncertainty_c`,
+    /// 2 °C by default).
     pub max_uncertainty_c: f64,
 }
 

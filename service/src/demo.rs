@@ -58,8 +58,8 @@ pub struct Options {
     /// client library's default, `ProtectionConfig::DEFAULT_UNCERTAINTY_MARGIN_SIGMAS`).
     pub margin_sigmas: f64,
     /// The protection client fails safe above this one-sigma uncertainty, °C (the client
-    /// library's default, `ProtectionConfig::DEFAULT_MAX_UNCERTAINTY_C`, equal to the
-    /// estimator's default `max_valid_uncertainty_c`).
+    /// library's default, `ProtectionConfig::DEFAULT_MAX_UNCERTAINTY_C`; the estimator
+    /// itself stops flagging `VALID` above its `max_valid_uncertainty_c`, 2 °C by default).
     pub max_uncertainty_c: f64,
     /// Seconds between printed lines.
     pub print_every: f64,

@@ -20,8 +20,8 @@ pub struct Args {
     #[arg(long, default_value_t = 2.0)]
     pub margin_sigmas: f64,
     /// The protection client fails safe above this one-sigma uncertainty, °C (the client
-    /// library's default, `ProtectionConfig::DEFAULT_MAX_UNCERTAINTY_C`, equal to the
-    /// estimator's default `max_valid_uncertainty_c`).
+    /// library's default, `ProtectionConfig::DEFAULT_MAX_UNCERTAINTY_C`; the estimator
+    /// itself stops flagging `VALID` above its `max_valid_uncertainty_c`, 2 °C by default).
     #[arg(long, default_value_t = 5.0)]
     pub max_uncertainty_c: f64,
     /// Seconds between printed lines.
