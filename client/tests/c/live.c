@@ -3,7 +3,8 @@
  * stream is SETTLING), with the values as %.17g (exact),
  * so that tests/tests/c_consumer.rs can compare them with what the daemon published:
  *   EST seq=S sample_seq=Q kind=K flags=F t_c=T sigma_c=U
- * Exit 0 after COUNT estimates and one drive status. */
+ * Exit 0 after COUNT estimates and one drive status that has seen samples (on a loaded
+ * machine the first status can be the one from before the first sample). */
 #include "pmtemp_client.h"
 
 #include <stdio.h>
@@ -47,7 +48,7 @@ int main(int argc, char **argv) {
                    r.estimate.t_magnet_filtered_c, r.estimate.uncertainty_c);
         }
         pmtemp_drive_status st;
-        if (!have_status && pmtemp_client_status(c, &st) == 1) {
+        if (!have_status && pmtemp_client_status(c, &st) == 1 && st.samples_in > 0) {
             have_status = 1;
             printf("STATUS state=%u samples_in=%llu\n", st.state,
                    (unsigned long long)st.samples_in);
