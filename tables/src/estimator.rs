@@ -1453,11 +1453,12 @@ const SYSTEMATIC_SPEED_LENGTH_RAD_S: f64 = 250.0;
 const SYSTEMATIC_CURRENT_LENGTH_A: f64 = 40.0;
 /// Window of the mean innovation that measures the filter's lag, s.
 const TRACKING_WINDOW_S: f64 = 4.0;
-/// Process noise per squared lag and window (see `run_filter`). Measured on
-/// `validate-wide` (heating 1.5 K/s) without a thermal model: gain 1 left the estimate
-/// 3.4 °C behind, 4 keeps it within 3 °C; 5 and more start to follow the drive
-/// cycle's operating-point jumps (coverage at 10 kHz 95.5 → 94 %).
-const LAG_NOISE_GAIN: f64 = 4.0;
+/// Process noise per squared lag and window (see `run_filter`). Measured on the
+/// fast heat-ups: without a thermal model `validate-wide` (heating 1.5 K/s) ended 3.4 °C
+/// behind with gain 1 and 2.85 °C with 5, and `validate-fsw` held out after its
+/// diagnosis 3.47 → 2.93 °C; with the window halved to 2 s instead, the drive cycle's
+/// operating-point jumps pass for lag (coverage at 10 kHz 95.5 → 93.6 %).
+const LAG_NOISE_GAIN: f64 = 5.0;
 /// Gain of the block-variance average (about 20 blocks).
 const BLOCK_VAR_GAIN: f64 = 0.05;
 
