@@ -4,46 +4,15 @@
 //! the cargo-fuzz targets in `fuzz/` search the same space for longer, and what they
 //! find is pinned below as a regression case.
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::Path;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use pmtemp_recording::binary::{read_binary, write_binary};
 use pmtemp_recording::csv_io::read_csv;
 use pmtemp_recording::{ColumnMap, ReadOptions};
 use proptest::prelude::*;
 
-/// Records the largest single allocation, so that a test can show that a reader's memory
-/// follows the input, not the sizes a damaged header claims.
-struct LargestAllocation;
-
-static LARGEST: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator unchanged; only records sizes.
-unsafe impl GlobalAlloc for LargestAllocation {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        LARGEST.fetch_max(layout.size(), Ordering::Relaxed);
-        // SAFETY: same contract as ours.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as ours.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        LARGEST.fetch_max(layout.size(), Ordering::Relaxed);
-        // SAFETY: same contract as ours.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        LARGEST.fetch_max(new_size, Ordering::Relaxed);
-        // SAFETY: same contract as ours.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static ALLOCATOR: LargestAllocation = LargestAllocation;
+#[path = "common/largest_allocation.rs"]
+mod largest_allocation;
 
 /// The allocation tests take turns (the record is global); the proptests running beside
 /// them allocate only small buffers.
@@ -346,14 +315,14 @@ fn a_huge_claimed_block_in_a_short_file_is_refused_without_allocating_it() {
     b.extend_from_slice(&0u64.to_le_bytes());
     b.extend_from_slice(&[0u8; 64]);
     let _turn = ALLOCATION_TESTS.lock().unwrap_or_else(|e| e.into_inner());
-    LARGEST.store(0, Ordering::Relaxed);
+    largest_allocation::reset();
     let e = read_binary(
         b.as_slice(),
         Path::new("huge.pmrec"),
         &ReadOptions::default(),
     )
     .unwrap_err();
-    let largest = LARGEST.load(Ordering::Relaxed);
+    let largest = largest_allocation::largest();
     assert!(e.to_string().contains("truncated"), "{e}");
     assert!(
         largest < 64 << 20,
@@ -367,14 +336,14 @@ fn a_huge_claimed_block_in_a_short_file_is_refused_without_allocating_it() {
 fn a_huge_claimed_header_in_a_short_file_is_refused_without_allocating_it() {
     let b = pmrec_header(16, 6, Some(16 << 20));
     let _turn = ALLOCATION_TESTS.lock().unwrap_or_else(|e| e.into_inner());
-    LARGEST.store(0, Ordering::Relaxed);
+    largest_allocation::reset();
     let e = read_binary(
         b.as_slice(),
         Path::new("huge.pmrec"),
         &ReadOptions::default(),
     )
     .unwrap_err();
-    let largest = LARGEST.load(Ordering::Relaxed);
+    let largest = largest_allocation::largest();
     assert!(e.to_string().contains("truncated"), "{e}");
     assert!(
         largest < 1 << 20,

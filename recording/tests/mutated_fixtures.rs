@@ -6,9 +6,7 @@
 //! CI (`cargo test --workspace --release`); the cargo-fuzz targets in `fuzz/` search the
 //! same space for longer.
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{LazyLock, Mutex};
 
 use pmtemp_recording::binary::{read_binary, write_binary};
@@ -17,36 +15,8 @@ use pmtemp_recording::mdf_io::read_mdf;
 use pmtemp_recording::{ColumnMap, ParquetReader, ReadOptions, RecordingError};
 use proptest::prelude::*;
 
-/// Records the largest single allocation.
-struct LargestAllocation;
-
-static LARGEST: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator unchanged; only records sizes.
-unsafe impl GlobalAlloc for LargestAllocation {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        LARGEST.fetch_max(layout.size(), Ordering::Relaxed);
-        // SAFETY: same contract as ours.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as ours.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        LARGEST.fetch_max(layout.size(), Ordering::Relaxed);
-        // SAFETY: same contract as ours.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        LARGEST.fetch_max(new_size, Ordering::Relaxed);
-        // SAFETY: same contract as ours.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static ALLOCATOR: LargestAllocation = LargestAllocation;
+#[path = "common/largest_allocation.rs"]
+mod largest_allocation;
 
 /// The tests take turns, so that the largest allocation is the reader's under test.
 static TURN: Mutex<()> = Mutex::new(());
@@ -127,7 +97,7 @@ fn read_checked(format: Format, bytes: &[u8]) {
     let path = Path::new(name);
     let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
     for opts in option_sets() {
-        LARGEST.store(0, Ordering::Relaxed);
+        largest_allocation::reset();
         let result: Result<usize, RecordingError> = match format {
             Format::Csv => read_csv(bytes, path, &opts).map(|r| {
                 assert!(r.check_lengths().is_ok(), "{name}: ragged recording");
@@ -154,7 +124,7 @@ fn read_checked(format: Format, bytes: &[u8]) {
                 r.len()
             }),
         };
-        let largest = LARGEST.load(Ordering::Relaxed);
+        let largest = largest_allocation::largest();
         if let Err(e) = result {
             let text = e.to_string();
             assert!(
