@@ -57,10 +57,13 @@
 //! | `heat-run` | diagnosis run: `validate-wide`'s steps while the heatsink wanders 25..105 °C at the real device drop (0.4 %/K) | 5 kHz | 79.5 s | 398 k |
 //! | `thermal-id` | thermal-model identification: random blocks of 20..120 s (0 and 600..3600 min⁻¹, id 0..−150 A, iq ±200 A), coolant 35 → 55 °C, magnet 42 → 79 °C and back, real time | 1 kHz | 2400 s | 2.4 M |
 //! | `drive-cycle-2k`, `drive-cycle-10k` | drive cycle: speed profile 0..3400 min⁻¹ with standstill, current changing every 0.1..2 s (steps and ramps), magnet ~70 °C heating from losses, real time | 2 / 10 kHz | 155 s | 310 k / 1.55 M |
+//! | `drive-cycle-gaps` | `drive-cycle-2k` with eight logger gaps of 0.3..10 s (the plant runs on), other seed | 2 kHz | 155 s (132.5 s recorded) | 265 k |
 //! | `standstill` | 20 s at 1200..1800 min⁻¹, 60 s at standstill holding iq 150 A, 20 s at 100..300 min⁻¹, 20 s of motion | 2 kHz | 132.5 s | 265 k |
 //! | `steps-2k`, `steps-2k-400ms` | `validate-varying`'s steps at 2 kHz with 0.5 s / 0.4 s holds, magnet ~50 °C, real time | 2 kHz | 61.5 / 49.5 s | 123 k / 99 k |
 //! | `second-motor` | another motor (3 pole pairs, Φn 0.0815 Wb, Ld 0.185 mH, Lq 0.52 mH, Ra 12.6 mΩ): shuffled steps at 1200..3600 min⁻¹, magnet ~50 °C | 10 kHz | 80 s | 800 k |
 //! | `second-motor-backemf`, `-staircase-30/70`, `-grid-30/70` | the calibration scenarios on the second motor (design file `sim/motors/second-motor.toml`) | 5 kHz | as the originals | |
+//! | `second-motor-cycle` | `drive-cycle-2k` on the second motor, other seed | 2 kHz | 155 s | 310 k |
+//! | `second-motor-heat-run`, `-thermal-id` | its diagnosis and thermal-identification runs | as the originals | as the originals | |
 //!
 //! In memory a recording takes 16 channels × 8 bytes = 128 bytes per row.
 //!

@@ -91,6 +91,24 @@
 //! assert!(s.expand_steps().iter().all(|st| st.speed_rpm.is_nan()));
 //! ```
 //!
+//! ## Logger gaps: `recording_gaps_s`
+//!
+//! `recording_gaps_s = [[start_s, length_s], ...]` drops the samples of those
+//! stretches from the output while the plant runs on, as a logger or fieldbus dropout
+//! does (`drive-cycle-gaps`).
+//!
+//! ```
+//! let s = pmtemp_sim::Scenario::from_toml_str(r#"
+//! recording_gaps_s = [[1.0, 0.5]]
+//! [[steps]]
+//! duration_s = 3
+//! speed_rpm = 1200
+//! iq_a = 50
+//! "#).unwrap();
+//! let sim = pmtemp_sim::Simulator::new(&s).unwrap();
+//! assert_eq!(sim.len(), s.sample_count() - s.sample_rate_hz as u64 / 2);
+//! ```
+//!
 //! ## Inheriting: `base`
 //!
 //! `base = "grid-30"` at the top of a file starts from that built-in scenario and
@@ -589,6 +607,11 @@ pub struct Scenario {
     /// independent of the current steps. When given, the steps carry no `speed_rpm`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub speed_profile_rpm: Option<Signal>,
+    /// Stretches the logger lost, `[[start_s, length_s], ...]`: the plant runs on
+    /// through them but no sample is written, as when a logger or a fieldbus drops
+    /// out. Sorted, non-overlapping, inside the run.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub recording_gaps_s: Vec<[f64; 2]>,
     /// What the drive does, block after block.
     pub steps: Vec<StepBlock>,
 }
@@ -607,6 +630,7 @@ impl Default for Scenario {
             sensors: SensorConfig::default(),
             effects: Effects::default(),
             speed_profile_rpm: None,
+            recording_gaps_s: Vec::new(),
             steps: Vec::new(),
         }
     }
@@ -664,6 +688,10 @@ const BUILTINS: &[(&str, &str)] = &[
         "drive-cycle-10k",
         include_str!("../scenarios/drive-cycle-10k.toml"),
     ),
+    (
+        "drive-cycle-gaps",
+        include_str!("../scenarios/drive-cycle-gaps.toml"),
+    ),
     ("standstill", include_str!("../scenarios/standstill.toml")),
     ("steps-2k", include_str!("../scenarios/steps-2k.toml")),
     (
@@ -694,6 +722,18 @@ const BUILTINS: &[(&str, &str)] = &[
         "second-motor-grid-70",
         include_str!("../scenarios/second-motor-grid-70.toml"),
     ),
+    (
+        "second-motor-cycle",
+        include_str!("../scenarios/second-motor-cycle.toml"),
+    ),
+    (
+        "second-motor-heat-run",
+        include_str!("../scenarios/second-motor-heat-run.toml"),
+    ),
+    (
+        "second-motor-thermal-id",
+        include_str!("../scenarios/second-motor-thermal-id.toml"),
+    ),
 ];
 
 const BUILTIN_NAMES: &[&str] = &[
@@ -714,6 +754,7 @@ const BUILTIN_NAMES: &[&str] = &[
     "thermal-id",
     "drive-cycle-2k",
     "drive-cycle-10k",
+    "drive-cycle-gaps",
     "standstill",
     "steps-2k",
     "steps-2k-400ms",
@@ -723,6 +764,9 @@ const BUILTIN_NAMES: &[&str] = &[
     "second-motor-staircase-70",
     "second-motor-grid-30",
     "second-motor-grid-70",
+    "second-motor-cycle",
+    "second-motor-heat-run",
+    "second-motor-thermal-id",
 ];
 
 /// Deepest chain of `base` references followed.
@@ -1191,6 +1235,27 @@ impl Scenario {
                     format!("{v} min^-1 is beyond any motor (limit ±100000)"),
                 ));
             }
+        }
+        let mut previous_gap_end_s = 0.0;
+        for (i, &[start_s, length_s]) in self.recording_gaps_s.iter().enumerate() {
+            let key = format!("recording_gaps_s[{i}]");
+            if !(start_s.is_finite() && length_s.is_finite() && length_s > 0.0) {
+                return Err(ScenarioError::invalid(
+                    key,
+                    format!(
+                        "needs [start_s, length_s], finite, length > 0; found [{start_s}, {length_s}]"
+                    ),
+                ));
+            }
+            if start_s < previous_gap_end_s {
+                return Err(ScenarioError::invalid(
+                    key,
+                    format!(
+                        "starts at {start_s} s, before the previous gap ends ({previous_gap_end_s} s): give gaps sorted and apart"
+                    ),
+                ));
+            }
+            previous_gap_end_s = start_s + length_s;
         }
         for (i, b) in self.steps.iter().enumerate() {
             let key = |k: &str| format!("steps[{i}].{k}");

@@ -156,6 +156,8 @@ pub struct Simulator {
     sample_rate_hz: f64,
     n_samples: u64,
     k: u64,
+    /// Sample indices the logger loses, `[first, end)`, sorted and apart.
+    gaps_k: Vec<[u64; 2]>,
     segments: Vec<Segment>,
     seg: usize,
     current_tau_s: f64,
@@ -280,6 +282,16 @@ impl Simulator {
             sample_rate_hz: s.sample_rate_hz,
             n_samples,
             k: 0,
+            gaps_k: s
+                .recording_gaps_s
+                .iter()
+                .map(|&[start_s, length_s]| {
+                    let index = |t_s: f64| {
+                        ((t_s * s.sample_rate_hz - 1e-6).ceil().max(0.0) as u64).min(n_samples)
+                    };
+                    [index(start_s), index(start_s + length_s)]
+                })
+                .collect(),
             segments,
             seg: 0,
             current_tau_s: s.control.current_tau_s,
@@ -310,19 +322,31 @@ impl Simulator {
         &self.aux_names
     }
 
-    /// Samples the whole scenario produces.
+    /// Samples the whole scenario produces (recording gaps left out).
     pub fn len(&self) -> u64 {
-        self.n_samples
+        self.n_samples - self.lost_between(0, self.n_samples)
     }
 
     /// True when the scenario produces no samples (never, for a valid scenario).
     pub fn is_empty(&self) -> bool {
-        self.n_samples == 0
+        self.len() == 0
     }
 
     /// Samples still to come.
     pub fn remaining(&self) -> u64 {
-        self.n_samples - self.k
+        self.n_samples - self.k - self.lost_between(self.k, self.n_samples)
+    }
+
+    /// Samples of `[from_k, to_k)` that fall into a recording gap.
+    fn lost_between(&self, from_k: u64, to_k: u64) -> u64 {
+        self.gaps_k
+            .iter()
+            .map(|&[a, b]| b.min(to_k).saturating_sub(a.max(from_k)))
+            .sum()
+    }
+
+    fn in_gap(&self, k: u64) -> bool {
+        self.gaps_k.iter().any(|&[a, b]| (a..b).contains(&k))
     }
 
     /// Samples per second, Hz.
@@ -330,8 +354,20 @@ impl Simulator {
         self.sample_rate_hz
     }
 
-    /// The next sample, or `None` at the end of the scenario.
+    /// The next sample, or `None` at the end of the scenario. The plant runs on through
+    /// recording gaps; their samples are not returned.
     pub fn next_sample(&mut self) -> Option<SimSample> {
+        loop {
+            let lost = self.in_gap(self.k);
+            let sample = self.advance()?;
+            if !lost {
+                return Some(sample);
+            }
+        }
+    }
+
+    /// One sample period of the plant, and the sample at its start.
+    fn advance(&mut self) -> Option<SimSample> {
         if self.k >= self.n_samples {
             return None;
         }

@@ -189,8 +189,9 @@ fn builtins_hold_steps_long_enough_and_stay_in_range() {
         }
         // Long recordings are the point of a few scenarios; every other one stays quick.
         let (max_s, max_rows) = match *name {
-            "thermal-id" => (2400.0, 2.5e6),
-            "drive-cycle-2k" | "drive-cycle-10k" | "standstill" => (180.0, 1.6e6),
+            "thermal-id" | "second-motor-thermal-id" => (2400.0, 2.5e6),
+            "drive-cycle-2k" | "drive-cycle-10k" | "drive-cycle-gaps" | "second-motor-cycle"
+            | "standstill" => (180.0, 1.6e6),
             _ => (120.0, 1.0e6),
         };
         assert!(s.duration_s() <= max_s, "{name}: {} s", s.duration_s());
@@ -466,10 +467,12 @@ const CONTINUOUS: &[&str] = &[
     "thermal-id",
     "drive-cycle-2k",
     "drive-cycle-10k",
+    "drive-cycle-gaps",
     "standstill",
     "steps-2k",
     "steps-2k-400ms",
     "second-motor",
+    "second-motor-cycle",
 ];
 
 #[test]
@@ -530,6 +533,8 @@ fn continuous_scenarios_run_in_real_time_on_the_thermal_network() {
         "staircase-70",
         "grid-30",
         "grid-70",
+        "heat-run",
+        "thermal-id",
     ] {
         let s = Scenario::builtin(&format!("second-motor-{cal}")).unwrap();
         let orig = Scenario::builtin(cal).unwrap();
@@ -537,6 +542,67 @@ fn continuous_scenarios_run_in_real_time_on_the_thermal_network() {
         assert_eq!(s.steps, orig.steps, "{cal}: the same steps");
         assert_eq!(s.thermal, orig.thermal, "{cal}: the same temperatures");
     }
+    let cycle = Scenario::builtin("second-motor-cycle").unwrap();
+    assert_eq!(
+        cycle.motor, base.motor,
+        "second-motor-cycle: the same motor"
+    );
+    assert_eq!(cycle.speed_profile_rpm, d2.speed_profile_rpm);
+}
+
+#[test]
+fn recording_gaps_drop_samples_while_the_plant_runs_on() {
+    let gapped = Scenario::builtin("drive-cycle-gaps").unwrap();
+    let rate_hz = gapped.sample_rate_hz();
+    let lost_s: f64 = gapped.recording_gaps_s.iter().map(|g| g[1]).sum();
+    let sim = Simulator::new(&gapped).unwrap();
+    assert_eq!(
+        sim.len(),
+        gapped.sample_count() - (lost_s * rate_hz).round() as u64
+    );
+    // The same plant without the gaps: every sample written is the same sample.
+    let whole = Scenario {
+        recording_gaps_s: Vec::new(),
+        ..gapped.clone()
+    };
+    let mut whole = Simulator::new(&whole).unwrap().peekable();
+    let mut written = 0u64;
+    for x in sim {
+        assert!(
+            !gapped
+                .recording_gaps_s
+                .iter()
+                .any(|&[a, l]| x.t_s >= a && x.t_s < a + l),
+            "sample at {} s lies in a gap",
+            x.t_s
+        );
+        let y = loop {
+            let y = whole.next().expect("the whole run is longer");
+            if y.t_s == x.t_s {
+                break y;
+            }
+        };
+        assert_eq!(x.truth.t_magnet_c, y.truth.t_magnet_c, "at {} s", x.t_s);
+        written += 1;
+    }
+    assert_eq!(
+        written as f64,
+        gapped.sample_count() as f64 - lost_s * rate_hz
+    );
+    let overlapping = Scenario {
+        recording_gaps_s: vec![[1.0, 2.0], [2.5, 1.0]],
+        ..gapped.clone()
+    };
+    let e = overlapping.validate().unwrap_err();
+    assert_eq!(e.key(), Some("recording_gaps_s[1]"), "{e}");
+    let empty = Scenario {
+        recording_gaps_s: vec![[1.0, 0.0]],
+        ..gapped
+    };
+    assert_eq!(
+        empty.validate().unwrap_err().key(),
+        Some("recording_gaps_s[0]")
+    );
 }
 
 #[test]
