@@ -174,6 +174,14 @@ pub struct EstimatorConfig {
     /// After a gap longer than this the fusion filter restarts instead of predicting
     /// (default 600 s).
     pub max_prediction_gap_s: f64,
+    /// One-sigma of the start before the first voltage-model measurement, °C: until the
+    /// drive moves fast enough for eq. (3), the magnet is taken to be at the winding
+    /// sensor's temperature (else the coolant's) within this, and the thermal model
+    /// predicts from there (`PREDICTED`, never `VALID` with the default: protection
+    /// sees a number with an honest, wide error bar instead of none). Default 20 °C:
+    /// the magnet within 40 °C of the winding at two sigma. 0: no estimate before the
+    /// first measurement.
+    pub start_prior_sigma_c: f64,
     /// Output low-pass time constant τ (default 0.3 s: it still attenuates the 6·fe
     /// dead-time ripple about 350-fold at the minimum speed, while its lag behind a magnet
     /// heating at 1.5 K/s stays under 0.5 °C).
@@ -227,6 +235,7 @@ impl Default for EstimatorConfig {
             heating_rate_correlation_s: 30.0,
             winding_sensor_var_k2: 1.0,
             max_prediction_gap_s: 600.0,
+            start_prior_sigma_c: 20.0,
             filter_time_constant_s: 0.3,
             settle_time_s: 1.0,
             max_sample_gap_s: 0.5,
@@ -398,6 +407,7 @@ impl EstimatorConfig {
                 self.plausibility_filter_time_constant_s,
             ),
             ("prediction_noise_k2_per_s", self.prediction_noise_k2_per_s),
+            ("start_prior_sigma_c", self.start_prior_sigma_c),
             (
                 "heating_rate_noise_k2_per_s3",
                 self.heating_rate_noise_k2_per_s3,
@@ -1337,7 +1347,13 @@ impl Estimator {
                     LAG_NOISE_GAIN * fu.innovation_mean_c * fu.innovation_mean_c
                         / TRACKING_WINDOW_S,
                 );
+                let first = !fu.filter.has_measured();
                 fu.filter.update_magnet(mean_c, r, block_sigma, rho);
+                if first {
+                    // The prior's error is not a lag of the thermal model.
+                    fu.innovation_mean_c = 0.0;
+                    fu.filter.set_lag_noise(0.0);
+                }
             } else {
                 fu.filter.start(mean_c, r, block_sigma, winding);
                 fu.innovation_mean_c = 0.0;
@@ -1348,7 +1364,17 @@ impl Estimator {
             fu.previous_block_mean_c = mean_c;
         } else {
             fu.previous_block_mean_c = f64::NAN;
-            if fu.filter.is_ready() {
+            let prior_c = winding.or((block.coolant_count > 0).then_some(fu.coolant_c));
+            if let Some(prior_c) = prior_c.filter(|t| t.is_finite())
+                && !fu.filter.is_ready()
+                && cfg.start_prior_sigma_c > 0.0
+            {
+                let sigma = cfg.start_prior_sigma_c;
+                fu.filter.start_from_prior(prior_c, sigma * sigma, winding);
+                fu.innovation_mean_c = 0.0;
+                fu.measured_at = [f64::NAN; 3];
+                fu.filter_time_ns = ts;
+            } else if fu.filter.is_ready() {
                 // Without measurements there is no lag to follow.
                 fu.filter.set_lag_noise(0.0);
                 let dt_s = ts.saturating_sub(fu.filter_time_ns) as f64 * 1e-9;

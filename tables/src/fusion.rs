@@ -81,6 +81,9 @@ pub struct FusionFilter {
     x: Vector5<f64>,
     p: Matrix5<f64>,
     ready: bool,
+    /// A voltage-model measurement has been taken since the start: before it, the
+    /// state is a prior that no outlier rule may defend against the first measurement.
+    measured: bool,
     /// Process noise the observed lag asks for on top of the identified one, K²/s.
     lag_noise_k2_per_s: f64,
 }
@@ -110,6 +113,7 @@ impl FusionFilter {
             x: Vector5::zeros(),
             p: Matrix5::zeros(),
             ready: false,
+            measured: false,
             lag_noise_k2_per_s: 0.0,
         }
     }
@@ -146,6 +150,33 @@ impl FusionFilter {
         self.p[(TM, LOCAL)] = -local_var;
         self.p[(LOCAL, TM)] = -local_var;
         self.ready = true;
+        self.measured = true;
+    }
+
+    /// Starts the filter before any voltage-model measurement, from a prior of the
+    /// magnet temperature (the winding sensor or the coolant) with variance
+    /// `tm_var_k2`: the thermal model predicts from there, and the first measurement
+    /// takes over nearly at once, since the prior is wide.
+    pub fn start_from_prior(&mut self, tm_c: f64, tm_var_k2: f64, winding_c: Option<f64>) {
+        let (tw, tw_var) = match winding_c {
+            Some(w) => (w, 1.0),
+            None => (tm_c, tm_var_k2),
+        };
+        self.x = Vector5::new(tm_c, tw, 0.0, 0.0, 0.0);
+        self.p = Matrix5::from_diagonal(&Vector5::new(
+            tm_var_k2,
+            tw_var,
+            RATE_PRIOR_K_PER_S * RATE_PRIOR_K_PER_S,
+            0.0,
+            0.0,
+        ));
+        self.ready = true;
+        self.measured = false;
+    }
+
+    /// A voltage-model measurement has been taken since the start.
+    pub fn has_measured(&self) -> bool {
+        self.measured
     }
 
     /// Extra process noise on the magnet node for the following predictions, K²/s.
@@ -231,6 +262,7 @@ impl FusionFilter {
         h[SHARED] = 1.0;
         h[LOCAL] = 1.0;
         self.consider_update(&h, z_c - self.x[TM], r_k2, &[SHARED, LOCAL]);
+        self.measured = true;
     }
 
     /// A consider parameter at the new operating point: of variance `new_var`, of which
@@ -276,7 +308,7 @@ impl FusionFilter {
         // tables' ΔVq is steepest, can read 10 K off with a one-sigma of 1.5 K.
         let mut r_k2 = r_k2;
         let limit = OUTLIER_SIGMAS * OUTLIER_SIGMAS * s;
-        if innovation * innovation > limit {
+        if self.measured && innovation * innovation > limit {
             let grown = innovation * innovation / (OUTLIER_SIGMAS * OUTLIER_SIGMAS);
             r_k2 += grown - s;
             s = grown;
@@ -376,6 +408,20 @@ mod tests {
         // Without the Huber weight the gain of about 0.5 would move it by 50 K.
         let moved = f.magnet_c() - before;
         assert!(moved > 0.0 && moved < 5.0, "moved {moved}");
+    }
+
+    #[test]
+    fn the_first_measurement_takes_over_from_a_wide_prior_however_far_off() {
+        let mut f = FusionFilter::new(None, NOISE);
+        // The winding sensor reads 60 °C; the magnet is really at 110 °C, 2.5 prior
+        // sigmas away: no outlier rule may keep the prior.
+        f.start_from_prior(60.0, 20.0 * 20.0, Some(60.0));
+        assert!(!f.has_measured() && sigma(&f) >= 20.0);
+        f.predict(BLOCK_S, &still());
+        f.update_magnet(110.0, 1.0, 1.0, 0.0);
+        assert!(f.has_measured());
+        assert!((f.magnet_c() - 110.0).abs() < 0.5, "{}", f.magnet_c());
+        assert!(sigma(&f) < 2.0, "sigma {}", sigma(&f));
     }
 
     #[test]

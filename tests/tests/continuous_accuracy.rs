@@ -44,7 +44,7 @@ fn continuous(dir: &Path, tables: &str, recording: &str) -> Value {
     let c = json["continuous"].clone();
     let f = |v: &Value| v.as_f64().unwrap_or(f64::NAN);
     println!(
-        "{recording:>16}: moving coverage {:.1} %, RMS {:.2} / max {:.2} °C, \
+        "{recording:>18}: moving coverage {:.1} %, RMS {:.2} / max {:.2} °C, \
          ±1σ {:.1} % / ±2σ {:.1} %, first second after start max {:.2} °C",
         100.0 * f(&c["moving"]["coverage"]),
         f(&c["valid_error"]["rms_c"]),
@@ -52,6 +52,13 @@ fn continuous(dir: &Path, tables: &str, recording: &str) -> Value {
         100.0 * f(&c["uncertainty"]["within_1_sigma"]),
         100.0 * f(&c["uncertainty"]["within_2_sigma"]),
         f(&c["after_restart"]["max_abs_c"]),
+    );
+    println!(
+        "{:>18}  every sample: estimate with error bar {:.1} %, ±2σ {:.1} %, max {:.2} °C",
+        "",
+        100.0 * f(&c["every_estimate"]["share"]),
+        100.0 * f(&c["every_estimate"]["within_2_sigma"]),
+        f(&c["every_estimate"]["max_abs_c"]),
     );
     c
 }
@@ -71,6 +78,7 @@ fn diagnosed_tables_estimate_through_drive_cycles_and_standstill() {
         "heat-run",
         "drive-cycle-2k",
         "drive-cycle-10k",
+        "drive-cycle-gaps",
         "standstill",
         "steps-2k",
     ] {
@@ -114,11 +122,24 @@ fn diagnosed_tables_estimate_through_drive_cycles_and_standstill() {
     );
     let num = |c: &Value, a: &str, b: &str| c[a][b].as_f64().unwrap_or(f64::NAN);
 
-    // Drive cycle at both sample rates: valid for ≥ 95 % of the samples above the
-    // minimum speed, max ≤ 3 °C and RMS ≤ 1 °C over them, and no VALID sample more
-    // than 3 °C off in the first second after the start.
-    for rec in ["drive-cycle-2k", "drive-cycle-10k"] {
+    // Drive cycle at both sample rates, and with the logger dropping out for 0.3..10 s
+    // eight times: valid for ≥ 95 % of the samples above the minimum speed, max ≤ 3 °C
+    // and RMS ≤ 1 °C over them, and no VALID sample more than 3 °C off in the first
+    // second after the start or after a gap.
+    for rec in ["drive-cycle-2k", "drive-cycle-10k", "drive-cycle-gaps"] {
         let c = continuous(dir, "diagnosed.pmtt", rec);
+        let restarts = c["after_restart"]["events"].as_u64().unwrap_or(0);
+        assert!(
+            restarts >= if rec == "drive-cycle-gaps" { 8 } else { 1 },
+            "{rec}: {restarts} restarts scored: {c}"
+        );
+        // A number with an honest error bar for every sample, standstill at the start
+        // included (PREDICTED from the winding sensor there).
+        assert_eq!(num(&c, "every_estimate", "share"), 1.0, "{rec}: {c}");
+        assert!(
+            num(&c, "every_estimate", "within_2_sigma") >= 0.95,
+            "{rec}: {c}"
+        );
         assert!(num(&c, "moving", "coverage") >= 0.95, "{rec}: {c}");
         assert!(num(&c, "valid_error", "max_abs_c") <= 3.0, "{rec}: {c}");
         assert!(num(&c, "valid_error", "rms_c") <= 1.0, "{rec}: {c}");
@@ -146,4 +167,93 @@ fn diagnosed_tables_estimate_through_drive_cycles_and_standstill() {
     let c = continuous(dir, "diagnosed.pmtt", "steps-2k");
     assert!(num(&c, "moving", "coverage") >= 0.9, "steps-2k: {c}");
     assert!(num(&c, "valid_error", "max_abs_c") <= 3.0, "steps-2k: {c}");
+}
+
+/// The same flow on a second motor nobody tuned the estimator for (3 pole pairs, more
+/// flux and inductance, another magnet grade): its own calibration set, thermal
+/// identification and heat run, scored on its steps at 10 kHz and on its drive cycle.
+/// The bounds are what it reaches today (README, issue 12), not the default motor's.
+#[test]
+#[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
+fn a_second_motor_goes_through_the_same_flow() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let dir = dir.path();
+    let cal = [
+        "backemf",
+        "staircase-30",
+        "staircase-70",
+        "grid-30",
+        "grid-70",
+        "thermal-id",
+        "heat-run",
+    ];
+    for s in cal.iter().map(|s| format!("second-motor-{s}")) {
+        simulate(dir, &s);
+    }
+    simulate(dir, "second-motor");
+    simulate(dir, "second-motor-cycle");
+    let motor = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../sim/motors/second-motor.toml"
+    );
+    let data: Vec<String> = cal[..5]
+        .iter()
+        .map(|s| format!("second-motor-{s}.pmrec"))
+        .collect();
+    let mut args = vec!["calibrate", "--motor", motor, "--data"];
+    args.extend(data.iter().map(String::as_str));
+    args.extend([
+        "--thermal-data",
+        "second-motor-thermal-id.pmrec",
+        "--out",
+        "thermal.pmtt",
+    ]);
+    run(dir, &args);
+    run(
+        dir,
+        &[
+            "diagnose",
+            "--tables",
+            "thermal.pmtt",
+            "--data",
+            "second-motor-thermal-id.pmrec",
+            "second-motor-heat-run.pmrec",
+            "--out",
+            "diagnosed.pmtt",
+            "--quiet",
+        ],
+    );
+    let num = |c: &Value, a: &str, b: &str| c[a][b].as_f64().unwrap_or(f64::NAN);
+    let c = continuous(dir, "diagnosed.pmtt", "second-motor");
+    assert!(num(&c, "moving", "coverage") >= 0.8, "second-motor: {c}");
+    assert!(
+        num(&c, "valid_error", "max_abs_c") <= 2.0,
+        "second-motor: {c}"
+    );
+    assert!(
+        num(&c, "uncertainty", "within_2_sigma") >= 0.95,
+        "second-motor: {c}"
+    );
+    let c = continuous(dir, "diagnosed.pmtt", "second-motor-cycle");
+    assert!(
+        num(&c, "moving", "coverage") >= 0.8,
+        "second-motor-cycle: {c}"
+    );
+    assert!(
+        num(&c, "valid_error", "max_abs_c") <= 4.0,
+        "second-motor-cycle: {c}"
+    );
+    assert!(
+        num(&c, "valid_error", "rms_c") <= 1.6,
+        "second-motor-cycle: {c}"
+    );
+    assert!(
+        num(&c, "uncertainty", "within_2_sigma") >= 0.9,
+        "second-motor-cycle: {c}"
+    );
+    assert_eq!(
+        num(&c, "every_estimate", "share"),
+        1.0,
+        "second-motor-cycle: {c}"
+    );
 }

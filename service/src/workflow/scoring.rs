@@ -19,6 +19,8 @@
 //! | `uncertainty.within_1_sigma`, `.within_2_sigma` | share of them with \|estimate − t_magnet_c\| ≤ 1σ, ≤ 2σ (σ = `uncertainty_c`; 0.683 / 0.954 if σ is a calibrated Gaussian sigma) |
 //! | `after_restart.events`, `.samples`, `.max_abs_c` | restarts (the first row, a step in `t_s` beyond `max_sample_gap_s` or backwards), VALID samples within 1 s of the first VALID sample after each, and their max \|error\| |
 //! | `after_invalid.events`, `.samples`, `.max_abs_c` | the same after every stretch of at least `invalid_gap_s` (1 s) without VALID (standstill, a transient) that ends without a restart |
+//! | `every_estimate.samples`, `.estimated`, `.share` | every row, VALID or not; those with a finite estimate and `uncertainty_c` (`PREDICTED`, `LOW_SPEED`, ... included), their share: what protection gets all the time |
+//! | `every_estimate.scored`, `.within_2_sigma`, `.max_abs_c`, `.max_sigma_c` | of those, the ones with a thermocouple reading; the share within ±2σ, the largest \|error\| and the largest σ |
 //!
 //! Error fields are `null` without a thermocouple or without samples to score.
 
@@ -116,6 +118,18 @@ pub struct UncertaintyCalibration {
     pub within_2_sigma: Option<f64>,
 }
 
+/// Every estimate with a number and an error bar, VALID or not.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct EveryEstimate {
+    pub samples: usize,
+    pub estimated: usize,
+    pub share: Option<f64>,
+    pub scored: usize,
+    pub within_2_sigma: Option<f64>,
+    pub max_abs_c: Option<f64>,
+    pub max_sigma_c: Option<f64>,
+}
+
 /// The first second of VALID output after events of one kind.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct AfterEvents {
@@ -135,6 +149,7 @@ pub struct ContinuousScore {
     pub uncertainty: UncertaintyCalibration,
     pub after_restart: AfterEvents,
     pub after_invalid: AfterEvents,
+    pub every_estimate: EveryEstimate,
     /// Shortest stretch without VALID that counts as an `after_invalid` event, s.
     pub invalid_gap_s: f64,
 }
@@ -162,6 +177,9 @@ pub fn continuous_score(
     let (mut sigma_n, mut within_1, mut within_2) = (0usize, 0usize, 0usize);
     let mut after_restart = (0usize, ErrAcc::default());
     let mut after_invalid = (0usize, ErrAcc::default());
+    let mut every = EveryEstimate::default();
+    let (mut every_err, mut every_within_2, mut every_max_sigma) =
+        (ErrAcc::default(), 0usize, 0.0f64);
     // Watching: which kind of event, and when its window ends (set at the first VALID).
     #[derive(Clone, Copy, PartialEq)]
     enum Watch {
@@ -196,6 +214,19 @@ pub fn continuous_score(
             low_speed.add(valid);
             if omega < STANDSTILL_RAD_S {
                 standstill_samples += 1;
+            }
+        }
+        every.samples += 1;
+        let sigma = e.uncertainty_c;
+        if e.t_magnet_filtered_c.is_finite() && sigma.is_finite() && sigma >= 0.0 {
+            every.estimated += 1;
+            every_max_sigma = every_max_sigma.max(sigma);
+            let err = t_magnet
+                .map(|m| m[row] - e.t_magnet_filtered_c)
+                .filter(|d| d.is_finite());
+            if let Some(err) = err {
+                every_err.add(err);
+                every_within_2 += usize::from(err.abs() <= 2.0 * sigma);
             }
         }
         if !valid {
@@ -255,6 +286,14 @@ pub fn continuous_score(
         },
         after_restart: after(after_restart),
         after_invalid: after(after_invalid),
+        every_estimate: EveryEstimate {
+            share: (every.samples > 0).then(|| every.estimated as f64 / every.samples as f64),
+            scored: every_err.n,
+            within_2_sigma: (every_err.n > 0).then(|| every_within_2 as f64 / every_err.n as f64),
+            max_abs_c: every_err.some(every_err.max_abs),
+            max_sigma_c: (every.estimated > 0).then_some(every_max_sigma),
+            ..every
+        },
         invalid_gap_s: INVALID_GAP_S,
     }
 }
@@ -294,6 +333,15 @@ pub fn continuous_text(c: &ContinuousScore) -> String {
         c.invalid_gap_s,
         c_(c.after_invalid.max_abs_c),
         c.after_invalid.samples,
+    ));
+    s.push_str(&format!(
+        "  every sample, VALID or not: an estimate with an error bar for {} of {}; |e| ≤ 2σ in {} of {} scored, max |e| {}, largest σ {}\n",
+        pct(c.every_estimate.share),
+        c.every_estimate.samples,
+        pct(c.every_estimate.within_2_sigma),
+        c.every_estimate.scored,
+        c_(c.every_estimate.max_abs_c),
+        c_(c.every_estimate.max_sigma_c),
     ));
     s
 }
@@ -380,6 +428,32 @@ mod tests {
         assert_eq!(c.after_restart.events, 1);
         assert_eq!(c.after_restart.samples, 1001);
         assert_eq!(c.after_invalid.events, 0);
+    }
+
+    #[test]
+    fn every_estimate_counts_numbers_with_error_bars_whatever_their_flags() {
+        // 1000 rows, VALID from row 600; rows below 200 have no number (NaN), the
+        // rest an error of 0.5 °C, but 3 °C (beyond 2σ) in rows 200..300.
+        let t: Vec<f64> = (0..1000).map(|i| i as f64 * 1e-3).collect();
+        let mut c = case(
+            t,
+            |_| 0.0,
+            |i| i >= 600,
+            |i| match i {
+                0..200 => f64::NAN,
+                200..300 => 3.0,
+                _ => 0.5,
+            },
+        );
+        let e = c.every_estimate;
+        assert_eq!((e.samples, e.estimated, e.scored), (1000, 800, 800));
+        assert_eq!(e.share, Some(0.8));
+        assert_eq!(e.within_2_sigma, Some(700.0 / 800.0));
+        assert_eq!((e.max_abs_c, e.max_sigma_c), (Some(3.0), Some(1.0)));
+        // Nothing else changed its meaning: VALID still decides coverage.
+        assert_eq!(c.low_speed.valid, 400);
+        c.every_estimate = EveryEstimate::default();
+        assert!(continuous_text(&c).contains("every sample"));
     }
 
     #[test]
