@@ -2,17 +2,21 @@
 """Reads pmtemp magnet temperature estimates with iceoryx2's own Python bindings.
 
 A consumer that does not use the pmtemp client library, written from
-docs/INTEGRATION.md alone. Tested by hand (CI machines have only the Rust toolchain):
+docs/INTEGRATION.md alone. CI runs it against a live daemon (tests/tests/python_consumer.rs);
+by hand:
 
     pip install iceoryx2==0.10.0
     python3 client/examples/consumer.py --namespace pmtemp --drive 0 --count 20
 
-Prints one line per estimate:
+Prints one line per estimate, the floats as Python's repr (exact: it round-trips the
+double), so a program can compare them with what the daemon published:
 
-    ESTIMATE drive=0 seq=1234 kind=fresh t_c=84.21 sigma_c=0.80 flags=0x0001 age_ms=0.1
+    ESTIMATE drive=0 seq=1234 sample_seq=24680 kind=fresh t_c=84.2134 sigma_c=0.8 flags=0x0001 age_ms=0.1
 
-and `STATUS ...` lines for the drive status. Exit code 0 after --count estimates, 1 when
-none arrived within --timeout-s, 2 when a service exists but refuses us (see the message).
+and `STATUS ...` lines for the drive status. Exit code 0 after --count estimates (with
+--fresh: --count fresh ones; the others are printed, not counted) and at least one drive
+status, 1 when that did not happen within --timeout-s, 2 when a service exists but
+refuses us (see the message).
 
 The rules it follows are the contract's: it only *opens* the daemon's services (never
 `create`/`open_or_create`, which would let a consumer started first block the daemon);
@@ -131,6 +135,11 @@ def main() -> int:
     ap.add_argument("--count", type=int, default=20)
     ap.add_argument("--max-age-ms", type=float, default=100.0)
     ap.add_argument("--timeout-s", type=float, default=10.0)
+    ap.add_argument(
+        "--fresh",
+        action="store_true",
+        help="count only fresh estimates (the first second of a stream is not VALID yet)",
+    )
     args = ap.parse_args()
 
     # Quiet: iceoryx2 otherwise warns on stderr that no config file was loaded.
@@ -175,9 +184,13 @@ def main() -> int:
     listener = events.listener_builder().create()
     max_age_ns = int(args.max_age_ms * 1e6)
     seen = 0
-    while seen < args.count:
+    statuses = 0
+    while seen < args.count or statuses == 0:
         if time.monotonic() > deadline:
-            sys.stderr.write(f"only {seen} of {args.count} estimates within the timeout\n")
+            sys.stderr.write(
+                f"only {seen} of {args.count} estimates and {statuses} status within "
+                "the timeout\n"
+            )
             return 1
         # Event-driven: sleep until the daemon notifies (at most 100 ms).
         listener.timed_wait(iox2.Duration.from_millis(100))
@@ -190,18 +203,21 @@ def main() -> int:
             sample.delete()
             if e.drive_id == args.drive:
                 newest = e
-        if newest is not None:
-            seen += 1
+        if newest is not None and seen < args.count:
             kind, age = classify(newest, monotonic_ns(), max_age_ns)
+            if kind == "fresh" or not args.fresh:
+                seen += 1
             print(
-                f"ESTIMATE drive={newest.drive_id} seq={newest.sequence} kind={kind} "
-                f"t_c={newest.t_magnet_filtered_c:.2f} sigma_c={newest.uncertainty_c:.2f} "
+                f"ESTIMATE drive={newest.drive_id} seq={newest.sequence} "
+                f"sample_seq={newest.sample_sequence} kind={kind} "
+                f"t_c={newest.t_magnet_filtered_c!r} sigma_c={newest.uncertainty_c!r} "
                 f"flags={newest.flags:#06x} "
                 f"age_ms={'unknown' if age is None else f'{age / 1e6:.1f}'}",
                 flush=True,
             )
         s = status_sub.receive()
         if s is not None:
+            statuses += 1
             st = DriveStatus.from_buffer_copy(s.payload().contents)
             s.delete()
             text = bytes(st.last_error).split(b"\0", 1)[0].decode("utf-8", "replace")
