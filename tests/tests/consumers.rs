@@ -6,12 +6,16 @@
 //! And the daemon cannot be kept down by a consumer (issue 15): a program that creates a
 //! drive's estimates service with iceoryx2's default settings (`open_or_create()`) before
 //! the daemon starts does not make `pmtemp serve` exit; the daemon names the node holding
-//! the service and what to do, keeps retrying, and serves as soon as that node is gone.
+//! the service and what to do, keeps retrying, and serves within one second after that
+//! process exited or was killed.
 //! A client meanwhile is told who holds the service, not that the daemon is of another
 //! release.
 
 mod faults_support;
 
+use std::io::{BufRead, BufReader};
+use std::os::unix::process::ExitStatusExt;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use faults_support::{serve, write_daemon_config};
@@ -183,26 +187,38 @@ fn a_client_beyond_the_limit_is_refused_at_once_and_the_daemon_logs_the_full_tab
     daemon.terminate(Duration::from_secs(10));
 }
 
-#[test]
-fn a_consumer_creating_the_estimates_service_first_does_not_keep_the_daemon_down() {
+/// How the squatting consumer goes away.
+#[derive(Clone, Copy, Debug)]
+enum Leave {
+    /// Exits normally, removing its node.
+    Exit,
+    /// `kill -9`: its node stays registered until someone's dead-node cleanup.
+    Kill9,
+}
+
+/// Issue 15's "done means": a consumer process that created the estimates service with
+/// iceoryx2's defaults before the daemon started; the daemon logs who holds it and keeps
+/// running, and serves within one second after that process is gone.
+fn squatter_blocks_the_daemon_until_it_leaves(leave: Leave) {
     let dir = tempfile::tempdir().unwrap();
     let ns = unique_namespace("squat");
     let names = ServiceNames::new(&ns, 0);
-    let squatter = NodeBuilder::new()
-        .name(&NodeName::new("pmtemp-test-squatter").unwrap())
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Svc>()
+    let mut squatter = Command::new(env!("CARGO_BIN_EXE_pmtemp-test-squatter"))
+        .arg(&names.estimates)
+        .env("IOX2_LOG_LEVEL", "Error")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
         .unwrap();
-    let squatted = squatter
-        .service_builder(&ServiceName::new(&names.estimates).unwrap())
-        .publish_subscribe::<TemperatureEstimate>()
-        .open_or_create()
+    let mut line = String::new();
+    BufReader::new(squatter.stdout.take().unwrap())
+        .read_line(&mut line)
         .unwrap();
-    let squatter_sub = squatted.subscriber_builder().create().unwrap();
+    assert!(line.starts_with("SQUATTING"), "squatter: {line:?}");
 
     let config = write_daemon_config(dir.path(), &ns, "builtin", "", "");
     let mut daemon = serve(dir.path(), "daemon", &config, false);
-    let me = format!("`pmtemp-test-squatter` pid {}", std::process::id());
+    let me = format!("`pmtemp-test-squatter` pid {}", squatter.id());
     assert!(
         wait_for_log(&daemon, &me),
         "the daemon does not name the holder\n{}",
@@ -220,6 +236,13 @@ fn a_consumer_creating_the_estimates_service_first_does_not_keep_the_daemon_down
         "the daemon exited\n{}",
         daemon.output()
     );
+    // Retried every 200 ms, but the unchanged message is logged once, not per retry.
+    assert_eq!(
+        daemon.stderr().matches(&me).count(),
+        1,
+        "{}",
+        daemon.stderr()
+    );
     let cfg = ClientConfig {
         namespace: ns.clone(),
         ..Default::default()
@@ -233,16 +256,38 @@ fn a_consumer_creating_the_estimates_service_first_does_not_keep_the_daemon_down
     assert!(e.to_string().contains(&me), "{e}");
 
     // The squatter goes: the daemon creates the service properly and serves.
+    match leave {
+        Leave::Exit => drop(squatter.stdin.take()),
+        Leave::Kill9 => squatter.kill().unwrap(),
+    }
+    let exit = squatter.wait().unwrap();
     let gone = Instant::now();
-    drop(squatter_sub);
-    drop(squatted);
-    drop(squatter);
+    match leave {
+        Leave::Exit => assert!(exit.success(), "squatter: {exit}"),
+        Leave::Kill9 => assert_eq!(exit.signal(), Some(libc::SIGKILL), "squatter: {exit}"),
+    }
     let mut obs = Observer::new(&ns, 0, false);
     obs.wait_daemon(&mut daemon, Duration::from_secs(20));
-    println!("serving {:?} after the squatter left", gone.elapsed());
+    let took = gone.elapsed();
+    println!("{leave:?}: serving {took:?} after the squatter left");
+    assert!(
+        took <= Duration::from_secs(1),
+        "the daemon served {took:?} after the squatter left ({leave:?}), not within 1 s\n{}",
+        daemon.output()
+    );
     assert!(wait_for_log(&daemon, "the blocking service is gone"));
     assert!(Client::connect(0, &cfg).is_ok());
     daemon.terminate(Duration::from_secs(10));
+}
+
+#[test]
+fn a_consumer_creating_the_estimates_service_first_does_not_keep_the_daemon_down() {
+    squatter_blocks_the_daemon_until_it_leaves(Leave::Exit);
+}
+
+#[test]
+fn a_killed_consumer_holding_the_estimates_service_does_not_keep_the_daemon_down() {
+    squatter_blocks_the_daemon_until_it_leaves(Leave::Kill9);
 }
 
 /// Issue 18, observers use a separate limit: with `[limits] clients = 2, observers = 1`,

@@ -93,8 +93,14 @@ const DRAIN_BATCH: usize = 1024;
 const CLOCK_REUSE: usize = 16;
 
 /// How often the daemon tries again to open services another process holds with
-/// unusable settings ([`ipc::ServiceBlocked`]).
-const BLOCKED_RETRY: Duration = Duration::from_secs(1);
+/// unusable settings ([`ipc::ServiceBlocked`]): often enough that it serves within one
+/// second of that process's exit (issue 15); an attempt is one node creation and a few
+/// service opens.
+const BLOCKED_RETRY: Duration = Duration::from_millis(200);
+
+/// How often an unchanged still-blocked message is repeated: logging every attempt would
+/// flood the journal with five identical errors a second. A new holder is logged at once.
+const BLOCKED_LOG_PERIOD: Duration = Duration::from_secs(10);
 
 /// Adaptive wait: a sleep shorter than this is not worth a system call; poll instead.
 const MIN_SLEEP_NS: u64 = 2_000;
@@ -639,6 +645,7 @@ pub fn run_with_transport(
 
     let mut rt_applied = false;
     let mut blocked_since: Option<std::time::Instant> = None;
+    let mut blocked_logged: Option<(std::time::Instant, String)> = None;
     loop {
         let node = ipc::create_node("pmtemp-serve")?;
         let event = daemon.config.wait == WaitStrategy::Event;
@@ -680,12 +687,20 @@ pub fn run_with_transport(
                 // node is dropped and made anew per attempt, so that its dead-node cleanup
                 // also frees services a killed holder left behind.
                 let since = *blocked_since.get_or_insert_with(std::time::Instant::now);
-                tracing::error!(
-                    "{e:#}; nothing is estimated until then, retrying every {} ms (blocked \
-                     for {:.0} s)",
-                    BLOCKED_RETRY.as_millis(),
-                    since.elapsed().as_secs_f64()
-                );
+                let text = format!("{e:#}");
+                if blocked_logged
+                    .as_ref()
+                    .is_none_or(|(at, last)| at.elapsed() >= BLOCKED_LOG_PERIOD || *last != text)
+                {
+                    tracing::error!(
+                        "{text}; nothing is estimated until then, retrying every {} ms, this \
+                         message every {} s (blocked for {:.0} s)",
+                        BLOCKED_RETRY.as_millis(),
+                        BLOCKED_LOG_PERIOD.as_secs(),
+                        since.elapsed().as_secs_f64()
+                    );
+                    blocked_logged = Some((std::time::Instant::now(), text));
+                }
                 drop(sem_wait);
                 drop(sem_node);
                 drop(node);
@@ -701,6 +716,7 @@ pub fn run_with_transport(
             }
             Err(e) => return Err(e),
         };
+        blocked_logged = None;
         if let Some(since) = blocked_since.take() {
             tracing::info!(
                 "the blocking service is gone after {:.1} s; serving",
