@@ -3,8 +3,8 @@
 //! lists every key with its default. This test reads both and fails on any README
 //! statement whose number differs from the file's (the README once said `settle_time_s`
 //! 3 s while the code said 1 s). That `pmtemp.toml` itself parses is checked by the
-//! daemon's `shipped_example_config_is_valid`; that its values are the built-in defaults
-//! is not checked by any test yet.
+//! daemon's `shipped_example_config_is_valid`, that its values are the built-in defaults
+//! by `shipped_example_config_states_the_built_in_defaults` (`service/src/daemon/config.rs`).
 
 use std::path::PathBuf;
 

@@ -661,6 +661,20 @@ tables = "builtin"
         assert!(!c.drives.is_empty());
     }
 
+    /// `pmtemp.toml` documents every key with its default (and the README's stated
+    /// defaults are checked against it by `shared/tests/readme_defaults.rs`), so the file
+    /// must mean exactly what the built-in defaults mean.
+    #[test]
+    fn shipped_example_config_states_the_built_in_defaults() {
+        let shipped = parse(include_str!("../../assets/pmtemp.toml")).unwrap();
+        assert_eq!(
+            shipped,
+            parse(MINIMAL).unwrap(),
+            "service/assets/pmtemp.toml differs from the built-in defaults: change the \
+             file's value (or the default) so both say the same"
+        );
+    }
+
     #[test]
     fn a_misspelt_log_level_is_refused_with_the_valid_values() {
         let e = parse(&format!("log_level = \"warnig\"\n{MINIMAL}"))
