@@ -17,7 +17,7 @@ work=${1:-$(mktemp -d)}
 mkdir -p "$work"
 cd "$work"
 for s in backemf staircase-30 staircase-70 grid-30 grid-70 thermal-id heat-run \
-  drive-cycle-2k drive-cycle-10k standstill steps-2k steps-2k-400ms validate-wide; do
+  drive-cycle-2k drive-cycle-10k drive-cycle-gaps standstill steps-2k steps-2k-400ms validate-wide; do
   [[ -f $s.pmrec ]] || "$pmtemp" simulate --scenario "$s" --out "$s.pmrec" >/dev/null
 done
 cal=(backemf.pmrec staircase-30.pmrec staircase-70.pmrec grid-30.pmrec grid-70.pmrec)
@@ -36,7 +36,7 @@ print("| `%s` | %s | %s (%s) | %.2f / %.2f | %s / %s | %.2f |" % (
     v["max_abs_c"], pct(u["within_1_sigma"]), pct(u["within_2_sigma"]), a["max_abs_c"]))
 PY
 printf '| recording | tables | coverage moving (low speed) | RMS / max °C | within ±1σ / ±2σ | first s after start: max °C |\n|---|---|---|---|---|---|\n'
-for s in validate-wide steps-2k steps-2k-400ms drive-cycle-2k drive-cycle-10k standstill; do
+for s in validate-wide steps-2k steps-2k-400ms drive-cycle-2k drive-cycle-10k drive-cycle-gaps standstill; do
   for t in builtin thermal.pmtt diagnosed.pmtt; do
     "$pmtemp" estimate --tables "$t" --data "$s.pmrec" --out est.csv --json |
       python3 "$work/row.py" "$s" "$t"
