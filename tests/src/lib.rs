@@ -456,3 +456,116 @@ fn collect_here(
 pub fn is_state(s: &DriveStatus, state: DriveState) -> bool {
     s.drive_state() == state
 }
+
+/// What a consumer written by another team printed while it read a live daemon, and
+/// every estimate the daemon published meanwhile (see [`run_foreign_consumer`]).
+pub struct ForeignConsumerRun {
+    pub stdout: String,
+    pub published: Vec<TemperatureEstimate>,
+}
+
+/// Starts a daemon and a `demo-heatup` producer on drive 0 of a fresh namespace
+/// (`tag`), then the consumer `command(namespace)` builds; collects the daemon's
+/// estimates through an [`Observer`] while it runs, and asserts that it exits 0 within
+/// `timeout` and prints nothing on stderr.
+pub fn run_foreign_consumer(
+    tag: &str,
+    timeout: Duration,
+    command: impl FnOnce(&str) -> Command,
+) -> ForeignConsumerRun {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = unique_namespace(tag);
+    let config = write_config(dir.path(), &ns, 0, "");
+    let mut daemon = Proc::pmtemp(
+        "daemon",
+        dir.path(),
+        &[
+            "serve".into(),
+            "--config".into(),
+            config.display().to_string(),
+        ],
+    );
+    let mut obs = Observer::new(&ns, 0, false);
+    obs.wait_daemon(&mut daemon, Duration::from_secs(20));
+    let mut producer = Proc::pmtemp(
+        "producer",
+        dir.path(),
+        &producer_args(&ns, 0, "demo-heatup", &["--duration", "20"]),
+    );
+    let mut cmd = command(&ns);
+    let mut child = cmd
+        .env_remove("IOX2_LOG_LEVEL")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut published = Vec::new();
+    let start = Instant::now();
+    let exit = loop {
+        obs.drain_estimates(&mut published);
+        if let Some(exit) = child.try_wait().unwrap() {
+            break exit;
+        }
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            panic!("the {tag} consumer did not finish\n{}", daemon.output());
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    obs.drain_estimates(&mut published);
+    let out = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        exit.success(),
+        "the {tag} consumer failed ({exit}): {stdout}\n{stderr}\n{}",
+        daemon.output()
+    );
+    assert!(
+        stderr.is_empty(),
+        "the {tag} consumer printed on stderr:\n{stderr}"
+    );
+    producer.terminate(Duration::from_secs(10));
+    daemon.terminate(Duration::from_secs(10));
+    ForeignConsumerRun { stdout, published }
+}
+
+/// The value of `key=value` in a line of `key=value` words.
+pub fn line_field<'a>(line: &'a str, key: &str) -> &'a str {
+    line.split_whitespace()
+        .find_map(|kv| kv.strip_prefix(key).and_then(|v| v.strip_prefix('=')))
+        .unwrap_or_else(|| panic!("no {key} in {line}"))
+}
+
+/// Asserts that a consumer's line (`seq=`, `sample_seq=`, `t_c=`, `sigma_c=`; floats
+/// printed so that they round-trip) is an estimate the daemon published, with the same
+/// values bit for bit, and returns that estimate.
+pub fn assert_published<'a>(
+    line: &str,
+    by_seq: &std::collections::HashMap<u64, &'a TemperatureEstimate>,
+) -> &'a TemperatureEstimate {
+    let seq: u64 = line_field(line, "seq").parse().unwrap();
+    let e = by_seq.get(&seq).unwrap_or_else(|| {
+        panic!("the consumer read estimate {seq}, which the observer never saw: {line}")
+    });
+    assert_eq!(
+        line_field(line, "sample_seq").parse::<u64>().unwrap(),
+        e.sample_sequence,
+        "{line}"
+    );
+    assert_eq!(
+        line_field(line, "t_c").parse::<f64>().unwrap().to_bits(),
+        e.t_magnet_filtered_c.to_bits(),
+        "{line}"
+    );
+    assert_eq!(
+        line_field(line, "sigma_c")
+            .parse::<f64>()
+            .unwrap()
+            .to_bits(),
+        e.uncertainty_c.to_bits(),
+        "{line}"
+    );
+    e
+}

@@ -10,11 +10,11 @@
 //! yet. Without python3, pip or PyPI the test fails saying so: CI must run it.
 
 use pmtemp_shared::TemperatureEstimate;
-use pmtemp_tests::{Observer, Proc, producer_args, unique_namespace, write_config};
+use pmtemp_tests::{assert_published, line_field, run_foreign_consumer};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Duration;
 
 const ICEORYX2_VERSION: &str = "0.10.0";
 
@@ -105,121 +105,49 @@ fn python_with_bindings() -> (PathBuf, Option<PathBuf>) {
     (python, Some(site))
 }
 
-fn field<'a>(line: &'a str, key: &str) -> &'a str {
-    line.split_whitespace()
-        .find_map(|kv| kv.strip_prefix(key).and_then(|v| v.strip_prefix('=')))
-        .unwrap_or_else(|| panic!("no {key} in {line}"))
-}
-
 #[test]
 fn the_python_consumer_reads_the_values_the_daemon_published() {
     let (python, pythonpath) = python_with_bindings();
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../client/examples/consumer.py");
-    let dir = tempfile::tempdir().unwrap();
-    let ns = unique_namespace("py-live");
-    let config = write_config(dir.path(), &ns, 0, "");
-    let mut daemon = Proc::pmtemp(
-        "daemon",
-        dir.path(),
-        &[
-            "serve".into(),
-            "--config".into(),
-            config.display().to_string(),
-        ],
-    );
-    let mut obs = Observer::new(&ns, 0, false);
-    obs.wait_daemon(&mut daemon, Duration::from_secs(20));
-    let mut producer = Proc::pmtemp(
-        "producer",
-        dir.path(),
-        &producer_args(&ns, 0, "demo-heatup", &["--duration", "20"]),
-    );
     const COUNT: usize = 40;
-    let mut cmd = Command::new(&python);
-    cmd.arg(&script)
-        .args(["--namespace", &ns, "--drive", "0", "--fresh"])
-        .args(["--count", &COUNT.to_string()])
-        // A loaded 2-core test machine: judge values, not latency.
-        .args(["--max-age-ms", "500", "--timeout-s", "25"])
-        .env_remove("IOX2_LOG_LEVEL")
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
-    if let Some(p) = &pythonpath {
-        cmd.env("PYTHONPATH", p);
-    }
-    let mut child = cmd.spawn().unwrap();
-    let mut published: Vec<TemperatureEstimate> = Vec::new();
-    let start = Instant::now();
-    let exit = loop {
-        obs.drain_estimates(&mut published);
-        if let Some(exit) = child.try_wait().unwrap() {
-            break exit;
+    let run = run_foreign_consumer("py-live", Duration::from_secs(40), |ns| {
+        let mut cmd = Command::new(&python);
+        cmd.arg(&script)
+            .args(["--namespace", ns, "--drive", "0", "--fresh"])
+            .args(["--count", &COUNT.to_string()])
+            // A loaded 2-core test machine: judge values, not latency.
+            .args(["--max-age-ms", "500", "--timeout-s", "25"]);
+        if let Some(p) = &pythonpath {
+            cmd.env("PYTHONPATH", p);
         }
-        if start.elapsed() > Duration::from_secs(40) {
-            let _ = child.kill();
-            panic!("the Python consumer did not finish\n{}", daemon.output());
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    };
-    obs.drain_estimates(&mut published);
-    let out = child.wait_with_output().unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        exit.success(),
-        "Python consumer failed ({exit}): {stdout}\n{stderr}\n{}",
-        daemon.output()
-    );
-    assert!(
-        stderr.is_empty(),
-        "the Python consumer printed on stderr:\n{stderr}"
-    );
+        cmd
+    });
+    let stdout = &run.stdout;
     assert!(
         stdout
             .lines()
             .any(|l| l.starts_with("STATUS drive=0 state=Running")),
         "no Running status:\n{stdout}"
     );
-
     let by_seq: HashMap<u64, &TemperatureEstimate> =
-        published.iter().map(|e| (e.sequence, e)).collect();
+        run.published.iter().map(|e| (e.sequence, e)).collect();
     let lines: Vec<&str> = stdout
         .lines()
         .filter(|l| l.starts_with("ESTIMATE "))
         .collect();
     let mut fresh = 0;
     for line in &lines {
-        assert_eq!(field(line, "drive"), "0", "{line}");
-        let seq: u64 = field(line, "seq").parse().unwrap();
-        let e = by_seq.get(&seq).unwrap_or_else(|| {
-            panic!("the Python consumer read estimate {seq}, which the observer never saw: {line}")
-        });
-        assert_eq!(
-            field(line, "sample_seq").parse::<u64>().unwrap(),
-            e.sample_sequence,
-            "{line}"
-        );
-        let flags = field(line, "flags");
+        assert_eq!(line_field(line, "drive"), "0", "{line}");
+        // repr() of a Python float round-trips the double exactly.
+        let e = assert_published(line, &by_seq);
+        let flags = line_field(line, "flags");
         assert_eq!(
             u32::from_str_radix(flags.trim_start_matches("0x"), 16).unwrap(),
             e.flags,
             "{line}"
         );
-        // repr() of a Python float round-trips the double exactly.
-        assert_eq!(
-            field(line, "t_c").parse::<f64>().unwrap().to_bits(),
-            e.t_magnet_filtered_c.to_bits(),
-            "{line}"
-        );
-        assert_eq!(
-            field(line, "sigma_c").parse::<f64>().unwrap().to_bits(),
-            e.uncertainty_c.to_bits(),
-            "{line}"
-        );
-        let kind = field(line, "kind");
         // The script's freshness verdict must agree with the contract's flag rule.
-        if kind == "fresh" {
+        if line_field(line, "kind") == "fresh" {
             assert_ne!(e.flags & pmtemp_shared::flags::VALID, 0, "{line}");
             fresh += 1;
         }
@@ -230,6 +158,4 @@ fn the_python_consumer_reads_the_values_the_daemon_published() {
         lines.len(),
         lines.last().unwrap()
     );
-    producer.terminate(Duration::from_secs(10));
-    daemon.terminate(Duration::from_secs(10));
 }
