@@ -12,6 +12,8 @@
 //! * [`registry`]: `connect` refuses an iceoryx2 registry another user could plant fake
 //!   services in ([`ClientError::UnsafeRegistry`]).
 //! * [`ffi`]: the same client for C (`include/pmtemp_client.h`, `libpmtemp_client.so`).
+//! * [`board`]: [`BoardReader`], the read-only path for protection software that runs
+//!   under an account of its own (a member of the daemon's `[consumer_group]`).
 //!
 //! ```no_run
 //! use pmtemp_client::protection::{FailSafeAction, Protection, ProtectionConfig};
@@ -63,6 +65,7 @@
 //! overflow (a slow client loses its oldest buffered estimates and never blocks the
 //! daemon). Its subscriber buffers 4 estimates: only the newest matters.
 
+pub mod board;
 pub mod client;
 pub mod clock;
 pub mod ffi;
@@ -71,6 +74,7 @@ pub mod protection;
 pub mod reading;
 pub mod registry;
 
+pub use board::{BoardError, BoardReader};
 pub use client::{Client, ClientConfig, ClientError, ClientStats, Incompatibility};
 pub use flags::FlagNames;
 /// iceoryx2's log level, for [`ClientConfig::iceoryx2_log_level`].

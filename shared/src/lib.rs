@@ -10,9 +10,14 @@
 //! (electrical), `_rad` radian (electrical), `_c` degree Celsius, `_ns` nanoseconds on
 //! `CLOCK_MONOTONIC`. dq quantities are power-invariant, as in the paper.
 //!
-//! This crate holds layouts only: no maths, no I/O.
+//! This crate holds layouts only: no maths, no I/O. [`board`] adds the layout of the
+//! consumer-group board and the seqlock that reads and writes its cells, the one place
+//! that needs `unsafe` (a value copied in and out as words).
 
 #![deny(unsafe_code)]
+
+#[allow(unsafe_code)]
+pub mod board;
 
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};

@@ -464,18 +464,20 @@ pub struct ForeignConsumerRun {
     pub published: Vec<TemperatureEstimate>,
 }
 
-/// Starts a daemon and a `demo-heatup` producer on drive 0 of a fresh namespace
-/// (`tag`), then the consumer `command(namespace)` builds; collects the daemon's
-/// estimates through an [`Observer`] while it runs, and asserts that it exits 0 within
-/// `timeout` and prints nothing on stderr.
+/// Starts a daemon (top-level configuration text `config_extra` added) and a
+/// `demo-heatup` producer on drive 0 of a fresh namespace (`tag`), then the consumer
+/// `command(namespace)` builds; collects the daemon's estimates through an [`Observer`]
+/// while it runs, and asserts that it exits 0 within `timeout` and prints nothing on
+/// stderr.
 pub fn run_foreign_consumer(
     tag: &str,
+    config_extra: &str,
     timeout: Duration,
     command: impl FnOnce(&str) -> Command,
 ) -> ForeignConsumerRun {
     let dir = tempfile::tempdir().unwrap();
     let ns = unique_namespace(tag);
-    let config = write_config(dir.path(), &ns, 0, "");
+    let config = write_config(dir.path(), &ns, 0, config_extra);
     let mut daemon = Proc::pmtemp(
         "daemon",
         dir.path(),

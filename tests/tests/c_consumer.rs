@@ -54,7 +54,7 @@ fn a_c_consumer_reads_the_values_the_daemon_published() {
     let dir = tempfile::tempdir().unwrap();
     let exe = c_consumer(dir.path());
     const COUNT: usize = 40;
-    let run = run_foreign_consumer("c-live", Duration::from_secs(30), |ns| {
+    let run = run_foreign_consumer("c-live", "", Duration::from_secs(30), |ns| {
         let mut cmd = Command::new(&exe);
         cmd.arg(ns)
             .arg(COUNT.to_string())

@@ -110,7 +110,7 @@ fn the_python_consumer_reads_the_values_the_daemon_published() {
     let (python, pythonpath) = python_with_bindings();
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../client/examples/consumer.py");
     const COUNT: usize = 40;
-    let run = run_foreign_consumer("py-live", Duration::from_secs(40), |ns| {
+    let run = run_foreign_consumer("py-live", "", Duration::from_secs(40), |ns| {
         let mut cmd = Command::new(&python);
         cmd.arg(&script)
             .args(["--namespace", ns, "--drive", "0", "--fresh"])

@@ -146,7 +146,35 @@ pub struct Config {
     /// own.
     #[serde(default)]
     pub limits: super::limits::Limits,
+    /// Read access for protection software of other users (the board).
+    #[serde(default)]
+    pub consumer_group: ConsumerGroup,
     pub drives: Vec<DriveConfig>,
+}
+
+/// `[consumer_group]`: the group whose members may read every drive's newest estimate and
+/// status from the board (`pmtemp_shared::board`), which only the daemon writes. iceoryx2
+/// itself serves the daemon's own user only.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConsumerGroup {
+    /// Group name (default `pmtemp`, as the shipped sysusers file creates it); `""`: no
+    /// board. A group that does not exist is reported at start and the daemon serves on
+    /// without a board.
+    #[serde(default = "default_consumer_group")]
+    pub group: String,
+}
+
+fn default_consumer_group() -> String {
+    "pmtemp".into()
+}
+
+impl Default for ConsumerGroup {
+    fn default() -> Self {
+        Self {
+            group: default_consumer_group(),
+        }
+    }
 }
 
 /// A configuration error; the message names the file and key.
@@ -271,6 +299,17 @@ impl Config {
         }
         self.rt.validate()?;
         self.limits.validate()?;
+        let group = &self.consumer_group.group;
+        if !group
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+            || group.len() > 32
+        {
+            return Err(format!(
+                "consumer_group.group = \"{group}\": a group name of up to 32 letters, digits, \
+                 '-', '_', '.' (or \"\" for no group access)"
+            ));
+        }
         if self.drives.is_empty() {
             return Err("drives: configure at least one [[drives]] entry".into());
         }

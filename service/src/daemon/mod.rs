@@ -26,6 +26,7 @@
 //! and reported in every drive's `last_error`. At start, resources left by dead nodes are
 //! removed (only nodes iceoryx2 verified dead).
 
+mod board;
 pub mod builtin;
 pub mod config;
 pub mod drive;
@@ -168,6 +169,8 @@ struct DrivePorts {
     cadence: Option<wait::Cadence>,
     estimates_full: bool,
     observers_full: bool,
+    /// Every estimate and status also goes to the consumer group's board.
+    board: Option<std::sync::Arc<board::GroupBoard>>,
 }
 
 impl DrivePorts {
@@ -252,6 +255,7 @@ impl DrivePorts {
             cadence: None,
             estimates_full: false,
             observers_full: false,
+            board: None,
         })
     }
 
@@ -315,6 +319,9 @@ impl DrivePorts {
             // the sequence numbers, as with iceoryx2's safe overflow.
             EstimateOutput::Uds(hub) => hub.publish(&e).map(|_| ()).map_err(Into::into),
         };
+        if let Some(b) = &self.board {
+            b.publish_estimate(self.id, &e);
+        }
         if let Err(err) = result {
             self.publish_errors += 1;
             if self.publish_errors == 1 || self.publish_errors.is_multiple_of(10_000) {
@@ -463,6 +470,9 @@ impl DrivePorts {
 
     fn publish_status(&mut self, pipeline: &Pipeline, now: u64) {
         let status = pipeline.status(now);
+        if let Some(b) = &self.board {
+            b.publish_status(self.id, &status);
+        }
         if let Err(err) = ipc::publish(&self.status, status) {
             tracing::error!("drive {}: cannot publish status: {err:#}", self.id);
         }
@@ -606,6 +616,45 @@ fn port_layout(c: &Config) -> (String, Vec<u32>, bool, bool) {
     )
 }
 
+/// The consumer group's board for the configured drives, or `None` (switched off, no
+/// such group, or it could not be made: said in the log, and the daemon serves on, since
+/// the iceoryx2 consumers do not need it).
+fn open_board(config: &Config) -> Option<std::sync::Arc<board::GroupBoard>> {
+    let group = &config.consumer_group.group;
+    if group.is_empty() {
+        return None;
+    }
+    let slots = config.drives.iter().map(|d| d.id + 1).max().unwrap_or(0);
+    if slots > pmtemp_shared::board::MAX_BOARD_DRIVES {
+        tracing::warn!(
+            "consumer group board: drive ids from {} on have no slot (the board holds ids \
+             below {})",
+            pmtemp_shared::board::MAX_BOARD_DRIVES,
+            pmtemp_shared::board::MAX_BOARD_DRIVES
+        );
+    }
+    match board::GroupBoard::create(&config.namespace, group, slots) {
+        Ok(Some(b)) => {
+            tracing::info!(
+                "consumer group board {} readable by group `{group}`",
+                b.path()
+            );
+            Some(std::sync::Arc::new(b))
+        }
+        Ok(None) => {
+            tracing::warn!(
+                "consumer_group.group = \"{group}\": no such group, so only the daemon's user \
+                 can read estimates; create it (`groupadd {group}`) or set the key to \"\""
+            );
+            None
+        }
+        Err(e) => {
+            tracing::error!("consumer group board not available: {e:#}");
+            None
+        }
+    }
+}
+
 struct Daemon<'a> {
     config_path: PathBuf,
     config: Config,
@@ -723,6 +772,11 @@ pub fn run_with_transport(
                 since.elapsed().as_secs_f64()
             );
         }
+        let group_board = open_board(&daemon.config);
+        for port in &mut ports {
+            port.board = group_board.clone();
+        }
+        drop(group_board);
         if !rt_applied {
             // After the ports exist, so that locked memory covers the shared memory.
             crate::rt::apply(&daemon.config.rt);
