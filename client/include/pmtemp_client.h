@@ -60,6 +60,9 @@ extern "C" {
  * holding the slots. pmtemp_client_last_error keeps returning it while a reconnection is
  * refused for the same reason; the client retries cheaply and gets in when a slot frees. */
 #define PMTEMP_ERR_PORT_LIMIT (-8)
+/* No consumer-group board for the namespace (pmtemp_board_open): no daemon, or one without
+ * [consumer_group]. */
+#define PMTEMP_ERR_NO_BOARD (-9)
 #define PMTEMP_ERR_PANIC (-99)
 
 /* pmtemp_client_config.iceoryx2_log_level: iceoryx2's own console log level (process-wide;
@@ -208,6 +211,27 @@ int32_t pmtemp_client_last_error(const pmtemp_client *client, char *buf, size_t 
 
 /* Releases the handle (NULL is ignored). */
 void pmtemp_client_free(pmtemp_client *client);
+
+/* The consumer group's board: for protection software of another user than the daemon's,
+ * member of the daemon's [consumer_group] (iceoryx2 serves the daemon's user only). The
+ * newest estimate and status of each drive, same freshness rule, no wake-ups: poll it. */
+typedef struct pmtemp_board pmtemp_board;
+
+/* Opens drive_id's slot of the board of `namespace_` (NULL: "pmtemp"); estimates whose
+ * data is older than max_age_ns are stale. Returns PMTEMP_OK and *out, or
+ * PMTEMP_ERR_NO_BOARD, PMTEMP_ERR_PERMISSION (not in the group; the message names it),
+ * PMTEMP_ERR_ARGUMENT, PMTEMP_ERR_INCOMPATIBLE, with a message in error_buf (may be NULL). */
+int32_t pmtemp_board_open(uint32_t drive_id, const char *namespace_, uint64_t max_age_ns,
+                          pmtemp_board **out, char *error_buf, size_t error_len);
+
+/* Newest reading from the board, never blocks: its kind (>= 0) or a negative code. */
+int32_t pmtemp_board_latest(pmtemp_board *board, pmtemp_reading *out);
+
+/* Newest status on the board: 1 and *out, 0 when none yet, or a negative code. */
+int32_t pmtemp_board_status(const pmtemp_board *board, pmtemp_drive_status *out);
+
+/* Releases the handle (NULL is ignored). */
+void pmtemp_board_free(pmtemp_board *board);
 
 /* The library's layout version and struct sizes: compare with this header. */
 uint32_t pmtemp_client_layout_version(void);

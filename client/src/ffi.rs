@@ -9,6 +9,7 @@
 //! fed with the `pmtemp_reading` the client fills in. A protection handle is plain
 //! state (no IPC) and may be used from any thread, one at a time.
 
+use crate::board::{BoardError, BoardReader};
 use crate::client::{Client, ClientConfig, ClientError, Incompatibility};
 use crate::protection::{
     Decision, FailSafeAction, Protection, ProtectionConfig, ProtectionLevel, Reason,
@@ -50,6 +51,9 @@ pub const PMTEMP_ERR_LAYOUT: i32 = -7;
 /// slots. `pmtemp_client_last_error` keeps returning it while a reconnection is refused
 /// for the same reason; the client retries cheaply and gets in when a slot frees.
 pub const PMTEMP_ERR_PORT_LIMIT: i32 = -8;
+/// No consumer-group board for the namespace: the daemon is not running, or runs without
+/// `[consumer_group]` (see `pmtemp_board_open`).
+pub const PMTEMP_ERR_NO_BOARD: i32 = -9;
 /// A Rust panic was caught (a bug); the handle should be freed.
 pub const PMTEMP_ERR_PANIC: i32 = -99;
 
@@ -521,6 +525,128 @@ pub unsafe extern "C" fn pmtemp_client_free(client: *mut PmtempClient) {
     let _ = catch_unwind(AssertUnwindSafe(|| {
         // SAFETY: the pointer came from Box::into_raw in pmtemp_client_connect.
         drop(unsafe { Box::from_raw(client) });
+    }));
+}
+
+/// A reader of the consumer group's board (`pmtemp_client::BoardReader`).
+pub struct PmtempBoard {
+    reader: BoardReader,
+}
+
+fn board_error_code(e: &BoardError) -> i32 {
+    match e {
+        BoardError::Missing { .. } => PMTEMP_ERR_NO_BOARD,
+        BoardError::Permission { .. } => PMTEMP_ERR_PERMISSION,
+        BoardError::NoSlot { .. } => PMTEMP_ERR_ARGUMENT,
+        BoardError::Unusable { .. } => PMTEMP_ERR_INCOMPATIBLE,
+    }
+}
+
+/// Opens drive `drive_id`'s slot of the consumer group's board of `namespace` (NULL: the
+/// default namespace), for a process of another user than the daemon's that is a member
+/// of the daemon's `[consumer_group]`; estimates whose data is older than `max_age_ns`
+/// are stale. On success stores a handle in `*out` and returns `PMTEMP_OK`; otherwise
+/// `PMTEMP_ERR_NO_BOARD`, `PMTEMP_ERR_PERMISSION` (not in the group: the message names
+/// it), `PMTEMP_ERR_ARGUMENT` or `PMTEMP_ERR_INCOMPATIBLE`, with a NUL-terminated
+/// message in `error_buf` (may be NULL).
+///
+/// # Safety
+/// `namespace` is NULL or NUL-terminated; `out` is valid for writing a pointer;
+/// `error_buf` is NULL or valid for `error_len` bytes.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn pmtemp_board_open(
+    drive_id: u32,
+    namespace: *const c_char,
+    max_age_ns: u64,
+    out: *mut *mut PmtempBoard,
+    error_buf: *mut c_char,
+    error_len: usize,
+) -> i32 {
+    let result = catch_unwind(AssertUnwindSafe(|| {
+        if out.is_null() {
+            return Err((PMTEMP_ERR_NULL, "`out` is NULL".to_string()));
+        }
+        if max_age_ns == 0 {
+            return Err((PMTEMP_ERR_ARGUMENT, "max_age_ns must be > 0".to_string()));
+        }
+        // SAFETY: NULL or NUL-terminated per the contract.
+        let namespace = unsafe { c_str_arg(namespace, "namespace") }?
+            .unwrap_or_else(|| DEFAULT_NAMESPACE.to_string());
+        let reader = BoardReader::open(&namespace, drive_id, Duration::from_nanos(max_age_ns))
+            .map_err(|e| (board_error_code(&e), e.to_string()))?;
+        let handle = Box::into_raw(Box::new(PmtempBoard { reader }));
+        // SAFETY: `out` is non-NULL and valid for writing per the contract.
+        unsafe { *out = handle };
+        Ok(())
+    }));
+    // SAFETY: per the contract on `error_buf`/`error_len`.
+    unsafe { return_code(result, "pmtemp_board_open", error_buf, error_len) }
+}
+
+/// Fills `*out` with the board's newest reading, judged like `pmtemp_client_latest`;
+/// never blocks. Returns its kind (>= 0) or a negative code.
+///
+/// # Safety
+/// `board` is a live handle from `pmtemp_board_open`, used by one thread at a time;
+/// `out` is writable.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn pmtemp_board_latest(
+    board: *mut PmtempBoard,
+    out: *mut PmtempReading,
+) -> i32 {
+    if board.is_null() || out.is_null() {
+        return PMTEMP_ERR_NULL;
+    }
+    let result = catch_unwind(AssertUnwindSafe(|| {
+        // SAFETY: non-NULL live handle, one thread at a time per the contract.
+        fill(&unsafe { &mut *board }.reader.latest())
+    }));
+    match result {
+        Ok(r) => {
+            // SAFETY: non-NULL and writable per the contract.
+            unsafe { *out = r };
+            r.kind
+        }
+        Err(_) => PMTEMP_ERR_PANIC,
+    }
+}
+
+/// Fills `*out` with the drive's newest status on the board: returns 1, or 0 when the
+/// daemon wrote none yet (`*out` untouched), or a negative code.
+///
+/// # Safety
+/// `board` is a live handle; `out` is valid for writing a `pmtemp_drive_status`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn pmtemp_board_status(
+    board: *const PmtempBoard,
+    out: *mut PmtempDriveStatus,
+) -> i32 {
+    if board.is_null() || out.is_null() {
+        return PMTEMP_ERR_NULL;
+    }
+    // SAFETY: non-NULL live handle per the contract.
+    match unsafe { &*board }.reader.status() {
+        Some(s) => {
+            // SAFETY: non-NULL and writable per the contract.
+            unsafe { *out = s };
+            1
+        }
+        None => 0,
+    }
+}
+
+/// Releases a board handle; NULL is ignored.
+///
+/// # Safety
+/// `board` is NULL or a handle from `pmtemp_board_open` not yet freed.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn pmtemp_board_free(board: *mut PmtempBoard) {
+    if board.is_null() {
+        return;
+    }
+    let _ = catch_unwind(AssertUnwindSafe(|| {
+        // SAFETY: the pointer came from Box::into_raw in pmtemp_board_open.
+        drop(unsafe { Box::from_raw(board) });
     }));
 }
 

@@ -571,3 +571,44 @@ pub fn assert_published<'a>(
     );
     e
 }
+
+/// Compiles the C program `client/tests/<source>` against `pmtemp_client.h` into `dir`,
+/// with a copy of the `libpmtemp_client.so` cargo built next to this test under its
+/// SONAME beside it (a copy, not a link, so that a process of another user can load it
+/// from `dir`), warnings as errors.
+pub fn compile_c_consumer(source: &str, dir: &Path) -> PathBuf {
+    let deps = std::env::current_exe()
+        .unwrap()
+        .parent()
+        .unwrap()
+        .to_path_buf();
+    let lib = deps.join("libpmtemp_client.so");
+    assert!(
+        lib.exists(),
+        "no {}: run `cargo test --workspace --release` or build `-p pmtemp-client --release` \
+         first",
+        lib.display()
+    );
+    // The program records the SONAME; give the loader that name.
+    std::fs::copy(&lib, dir.join("libpmtemp_client.so.0")).unwrap();
+    let client = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../client");
+    let name = Path::new(source).file_stem().unwrap();
+    let exe = dir.join(name);
+    let out = Command::new("cc")
+        .args(["-std=c11", "-Wall", "-Wextra", "-Werror", "-I"])
+        .arg(client.join("include"))
+        .arg(client.join("tests").join(source))
+        .arg("-L")
+        .arg(&deps)
+        .arg(format!("-Wl,--disable-new-dtags,-rpath,{}", dir.display()))
+        .args(["-lpmtemp_client", "-o"])
+        .arg(&exe)
+        .output()
+        .expect("run cc");
+    assert!(
+        out.status.success(),
+        "cc failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    exe
+}

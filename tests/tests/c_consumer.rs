@@ -5,54 +5,15 @@
 //! the same service), and it must print nothing on stderr.
 
 use pmtemp_shared::TemperatureEstimate;
-use pmtemp_tests::{assert_published, line_field, run_foreign_consumer};
+use pmtemp_tests::{assert_published, compile_c_consumer, line_field, run_foreign_consumer};
 use std::collections::HashMap;
-use std::path::PathBuf;
 use std::process::Command;
 use std::time::Duration;
-
-/// The cdylib cargo built next to this test (`cargo test --workspace` builds it), made
-/// loadable under its SONAME.
-fn c_consumer(dir: &std::path::Path) -> PathBuf {
-    let deps = std::env::current_exe()
-        .unwrap()
-        .parent()
-        .unwrap()
-        .to_path_buf();
-    let lib = deps.join("libpmtemp_client.so");
-    assert!(
-        lib.exists(),
-        "no {}: run `cargo test --workspace --release` or build `-p pmtemp-client --release` \
-         first",
-        lib.display()
-    );
-    // The program records the SONAME; give the loader that name.
-    std::os::unix::fs::symlink(&lib, dir.join("libpmtemp_client.so.0")).unwrap();
-    let client = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../client");
-    let exe = dir.join("live");
-    let out = Command::new("cc")
-        .args(["-std=c11", "-Wall", "-Wextra", "-Werror", "-I"])
-        .arg(client.join("include"))
-        .arg(client.join("tests/c/live.c"))
-        .arg("-L")
-        .arg(&deps)
-        .arg(format!("-Wl,--disable-new-dtags,-rpath,{}", dir.display()))
-        .args(["-lpmtemp_client", "-o"])
-        .arg(&exe)
-        .output()
-        .expect("run cc");
-    assert!(
-        out.status.success(),
-        "cc failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    exe
-}
 
 #[test]
 fn a_c_consumer_reads_the_values_the_daemon_published() {
     let dir = tempfile::tempdir().unwrap();
-    let exe = c_consumer(dir.path());
+    let exe = compile_c_consumer("c/live.c", dir.path());
     const COUNT: usize = 40;
     let run = run_foreign_consumer("c-live", "", Duration::from_secs(30), |ns| {
         let mut cmd = Command::new(&exe);

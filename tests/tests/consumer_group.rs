@@ -1,13 +1,14 @@
 //! The consumer group (issue 15): protection software under an account of its own reads
 //! the daemon's estimates from the board (`pmtemp_client::BoardReader`) when its user is
 //! in the daemon's `[consumer_group]`, and gets a permission error naming the group when
-//! it is not. Real processes: a daemon and producer as root, the reader
-//! (`pmtemp-test-board-reader`) as `nobody` with the group as its only group, then as
-//! `nobody` without it. Needs root (CI runs as root); the group is the system's `users`.
+//! it is not. Real processes: a daemon and producer as root, the readers (Rust:
+//! `pmtemp-test-board-reader`; C: `client/tests/c/board.c` on `libpmtemp_client.so`) as
+//! `nobody` with the group as its only group, then as `nobody` without it. Needs root (CI
+//! runs as root); the group is the system's `users`.
 
 use pmtemp_shared::TemperatureEstimate;
 use pmtemp_shared::board::board_path;
-use pmtemp_tests::{assert_published, line_field, run_foreign_consumer};
+use pmtemp_tests::{assert_published, compile_c_consumer, line_field, run_foreign_consumer};
 use std::collections::HashMap;
 use std::os::unix::fs::{MetadataExt, PermissionsExt};
 use std::os::unix::process::CommandExt;
@@ -49,6 +50,7 @@ fn a_group_member_reads_the_board_and_a_stranger_is_told_to_join_the_group() {
     let gid = gid_of(GROUP);
     let bin = tempfile::tempdir().unwrap();
     let exe = reader_for_nobody(bin.path());
+    let c_exe = compile_c_consumer("c/board.c", bin.path());
     const COUNT: usize = 30;
     let mut refused = String::new();
     let run = run_foreign_consumer(
@@ -69,8 +71,29 @@ fn a_group_member_reads_the_board_and_a_stranger_is_told_to_join_the_group() {
                 .unwrap();
             assert_eq!(out.status.code(), Some(2), "{out:?}");
             refused = String::from_utf8_lossy(&out.stdout).into_owned();
-            let mut member = Command::new(&exe);
-            member.args([ns, &COUNT.to_string()]).uid(NOBODY).gid(gid);
+            let out = Command::new(&c_exe)
+                .args([ns, "1"])
+                .uid(NOBODY)
+                .gid(NOGROUP)
+                .output()
+                .unwrap();
+            let c_refused = String::from_utf8_lossy(&out.stdout);
+            assert_eq!(out.status.code(), Some(2), "{out:?}");
+            assert!(
+                c_refused.starts_with("ERROR -5 no permission to read"),
+                "C: {c_refused}"
+            );
+            // In the group: the Rust reader, then the C one, in one process tree.
+            let mut member = Command::new("/bin/sh");
+            member
+                .arg("-c")
+                .arg(format!(
+                    "{} {ns} {COUNT} && {} {ns} {COUNT}",
+                    exe.display(),
+                    c_exe.display()
+                ))
+                .uid(NOBODY)
+                .gid(gid);
             member
         },
     );
@@ -89,19 +112,20 @@ fn a_group_member_reads_the_board_and_a_stranger_is_told_to_join_the_group() {
         .lines()
         .filter(|l| l.starts_with("EST "))
         .collect();
-    assert_eq!(lines.len(), COUNT, "{}", run.stdout);
+    assert_eq!(lines.len(), 2 * COUNT, "{}", run.stdout);
     for line in &lines {
         let e = assert_published(line, &by_seq);
         assert_eq!(line_field(line, "flags").parse::<u32>().unwrap(), e.flags);
     }
-    assert!(
-        run.stdout.contains("STATUS state="),
-        "no status from the board: {}",
+    assert_eq!(
+        run.stdout.matches("STATUS state=1 ").count(),
+        2,
+        "a Running status from the board, in Rust and in C: {}",
         run.stdout
     );
     println!(
-        "{} estimates read from the board as nobody in group {GROUP}, all equal to the \
-         daemon's; last: {}",
+        "{} estimates read from the board (Rust, then C) as nobody in group {GROUP}, all \
+         equal to the daemon's; last: {}",
         lines.len(),
         lines.last().unwrap()
     );
