@@ -1,0 +1,197 @@
+//! Reading one drive's `observers/estimates` and `observers/status` (never the protection
+//! clients' `estimates`/`status`, never an event listener): the bridge is an observer with
+//! a slot of its own (`[limits] observers` of the daemon), so it can never take a
+//! protection client's place, and with safe overflow on the daemon's side it can never
+//! hold the daemon back.
+//!
+//! `pmtemp_client::Client` does the same for protection clients but on their services
+//! (and with a listener on `estimates/events`); the bridge uses the client crate's
+//! freshness ([`pmtemp_client::Reading::classify`]), protection and registry check.
+
+use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use pmtemp_shared::{DriveStatus, ServiceNames, TemperatureEstimate, qos};
+use std::time::{Duration, Instant};
+
+/// The bridge wants the newest value each poll, nothing older: two slots leave room for
+/// one arriving while the other is read.
+const SUBSCRIBER_BUFFER: usize = 2;
+
+/// How often an absent service is looked for again.
+const REOPEN_INTERVAL: Duration = Duration::from_millis(200);
+
+type Port<T> = (
+    PubSubFactory<ipc::Service, T, ()>,
+    Subscriber<ipc::Service, T, ()>,
+);
+
+/// One observer service of one drive.
+pub struct Feed<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> {
+    name: ServiceName,
+    history: usize,
+    port: Option<Port<T>>,
+    next_open: Instant,
+    next_check: Instant,
+    /// Why it cannot be opened (other than "not there yet"); reported once per change.
+    pub error: Option<String>,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
+    pub fn new(name: &str, history: usize) -> anyhow::Result<Self> {
+        Ok(Self {
+            name: ServiceName::new(name)
+                .map_err(|e| anyhow::anyhow!("invalid iceoryx2 service name {name:?}: {e:?}; check `namespace` in bridge.toml"))?,
+            history,
+            port: None,
+            next_open: Instant::now(),
+            next_check: Instant::now(),
+            error: None,
+        })
+    }
+
+    /// The newest sample that arrived since the last call, if any. Opens the service when
+    /// it appears and lets go of one nobody publishes on (so that a daemon that creates
+    /// it anew is found).
+    pub fn newest(&mut self, node: &Node<ipc::Service>, now: Instant) -> Option<T> {
+        if self.port.is_none() {
+            if now < self.next_open {
+                return None;
+            }
+            self.next_open = now + REOPEN_INTERVAL;
+            self.next_check = now + REOPEN_INTERVAL;
+            self.open(node);
+        }
+        let (factory, sub) = self.port.as_ref()?;
+        let mut newest = None;
+        loop {
+            match sub.receive() {
+                Ok(Some(sample)) => newest = Some(*sample.payload()),
+                Ok(None) => break,
+                Err(e) => {
+                    self.error = Some(format!("receive on {}: {e:?}", self.name.as_str()));
+                    break;
+                }
+            }
+        }
+        // The publisher count is read at most once per reopen interval, and only while
+        // nothing arrives.
+        if newest.is_none() && now >= self.next_check {
+            self.next_check = now + REOPEN_INTERVAL;
+            if factory.dynamic_config().number_of_publishers() == 0 {
+                self.port = None;
+            }
+        }
+        newest
+    }
+
+    /// Whether a publisher (the daemon) is registered.
+    pub fn publisher_present(&self) -> bool {
+        self.port
+            .as_ref()
+            .is_some_and(|(f, _)| f.dynamic_config().number_of_publishers() > 0)
+    }
+
+    fn open(&mut self, node: &Node<ipc::Service>) {
+        match node
+            .service_builder(&self.name)
+            .publish_subscribe::<T>()
+            .history_size(self.history)
+            .enable_safe_overflow(true)
+            .open()
+        {
+            Ok(factory) => match factory
+                .subscriber_builder()
+                .buffer_size(SUBSCRIBER_BUFFER.max(self.history))
+                .history_request(self.history)
+                .create()
+            {
+                Ok(sub) => {
+                    self.port = Some((factory, sub));
+                    self.error = None;
+                }
+                Err(SubscriberCreateError::ExceedsMaxSupportedSubscribers) => {
+                    self.error = Some(format!(
+                        "all {} observer slots of {} are taken (watchers, recorders, other \
+                         bridges); stop one, or raise `[limits] observers` in the daemon's \
+                         pmtemp.toml (protection clients are not affected)",
+                        factory.static_config().max_subscribers(),
+                        self.name.as_str()
+                    ))
+                }
+                Err(e) => {
+                    self.error = Some(format!("cannot subscribe to {}: {e:?}", self.name.as_str()))
+                }
+            },
+            Err(
+                PublishSubscribeOpenError::DoesNotExist
+                | PublishSubscribeOpenError::IsMarkedForDestruction
+                | PublishSubscribeOpenError::HangsInCreation
+                | PublishSubscribeOpenError::Interrupt,
+            ) => self.error = None,
+            Err(PublishSubscribeOpenError::IncompatibleTypes) => {
+                self.error = Some(format!(
+                    "{} carries another message layout than this bridge's (LAYOUT_VERSION {}); \
+                     run bridge and daemon from the same pmtemp release",
+                    self.name.as_str(),
+                    pmtemp_shared::LAYOUT_VERSION
+                ))
+            }
+            Err(e) => self.error = Some(format!("cannot open {}: {e:?}", self.name.as_str())),
+        }
+    }
+}
+
+/// Both observer services of one drive.
+pub struct DriveFeeds {
+    pub estimates: Feed<TemperatureEstimate>,
+    pub status: Feed<DriveStatus>,
+}
+
+impl DriveFeeds {
+    pub fn new(namespace: &str, drive: u32) -> anyhow::Result<Self> {
+        let names = ServiceNames::new(namespace, drive);
+        Ok(Self {
+            estimates: Feed::new(&names.observer_estimates, qos::ESTIMATE_HISTORY)?,
+            status: Feed::new(&names.observer_status, qos::STATUS_HISTORY)?,
+        })
+    }
+}
+
+/// The bridge's iceoryx2 node, after the registry check every pmtemp consumer makes (a
+/// registry another user controls could carry planted services, and so planted alarms).
+pub fn create_node(
+    iceoryx2_config_file: Option<&std::path::Path>,
+) -> anyhow::Result<Node<ipc::Service>> {
+    set_log_level_from_env_or(LogLevel::Error);
+    let config = match iceoryx2_config_file {
+        Some(path) => {
+            let text = path.to_string_lossy();
+            let file = FilePath::new(text.as_bytes()).map_err(|e| {
+                anyhow::anyhow!("`iceoryx2_config_file` {text}: not a valid path ({e:?})")
+            })?;
+            Config::from_file(&file).map_err(|e| {
+                anyhow::anyhow!(
+                    "`iceoryx2_config_file` {text}: cannot load it ({e:?}); give the file the \
+                     daemon uses"
+                )
+            })?
+        }
+        None => Config::global_config().clone(),
+    };
+    pmtemp_client::registry::check_registry(&config).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let name = NodeName::new("pmtemp-bridge").map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    NodeBuilder::new()
+        .name(&name)
+        // SIGTERM/SIGINT are the bridge's own (signal-hook), for a clean Zenoh close.
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .config(&config)
+        .create::<ipc::Service>()
+        .map_err(|e| {
+            anyhow::anyhow!(
+                "cannot create the iceoryx2 node: {e:?}; run the bridge as the daemon's user \
+                 (iceoryx2 resources are owner-only)"
+            )
+        })
+}

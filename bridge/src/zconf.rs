@@ -1,0 +1,48 @@
+//! Zenoh session configurations of the bridge, the watcher and the router.
+
+use std::path::Path;
+
+/// `mode` `client`, `peer` or `router`; `connect`/`listen` endpoints override the file's.
+///
+/// Without a file: multicast scouting off (a plant's network is configured, not
+/// discovered, and neighbouring cabinets, or parallel test runs, must not find each
+/// other's routers by accident), and a client starts without its router and retries
+/// every second at most, so a bridge comes up before the network does.
+pub fn session_config(
+    mode: &str,
+    connect: &[String],
+    listen: &[String],
+    file: Option<&Path>,
+) -> anyhow::Result<zenoh::Config> {
+    let mut c = match file {
+        Some(path) => zenoh::Config::from_file(path).map_err(|e| {
+            anyhow::anyhow!(
+                "Zenoh config file {}: {e}; it must be Zenoh's JSON5 configuration (see Zenoh's \
+                 DEFAULT_CONFIG.json5)",
+                path.display()
+            )
+        })?,
+        None => zenoh::Config::default(),
+    };
+    let mut set = |key: &str, value: String| {
+        c.insert_json5(key, &value)
+            .map_err(|e| anyhow::anyhow!("Zenoh setting `{key}` = {value}: {e}"))
+    };
+    set("mode", serde_json::to_string(mode)?)?;
+    if !connect.is_empty() {
+        set("connect/endpoints", serde_json::to_string(connect)?)?;
+    }
+    if !listen.is_empty() {
+        set("listen/endpoints", serde_json::to_string(listen)?)?;
+    }
+    if file.is_none() {
+        set("scouting/multicast/enabled", "false".into())?;
+        set("connect/exit_on_failure", "false".into())?;
+        set("connect/timeout_ms", "0".into())?;
+        set(
+            "connect/retry",
+            "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}".into(),
+        )?;
+    }
+    Ok(c)
+}
