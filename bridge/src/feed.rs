@@ -15,9 +15,9 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFac
 use pmtemp_shared::{DriveStatus, ServiceNames, TemperatureEstimate, qos};
 use std::time::{Duration, Instant};
 
-/// The bridge wants the newest value each poll, nothing older: two slots leave room for
-/// one arriving while the other is read.
-const SUBSCRIBER_BUFFER: usize = 2;
+/// The bridge wants the newest value each poll, nothing older (the daemon overwrites the
+/// older one: safe overflow); one slot is one receive per poll.
+const SUBSCRIBER_BUFFER: usize = 1;
 
 /// How often an absent service is looked for again.
 const REOPEN_INTERVAL: Duration = Duration::from_millis(200);
@@ -34,6 +34,9 @@ pub struct Feed<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> {
     port: Option<Port<T>>,
     next_open: Instant,
     next_check: Instant,
+    /// Whether a publisher was registered when last looked (looked at only while nothing
+    /// arrives: reading the port table on every poll cost more than the rest).
+    present: bool,
     /// Why it cannot be opened (other than "not there yet"); reported once per change.
     pub error: Option<String>,
 }
@@ -47,6 +50,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
             port: None,
             next_open: Instant::now(),
             next_check: Instant::now(),
+            present: false,
             error: None,
         })
     }
@@ -63,7 +67,10 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
             self.next_check = now + REOPEN_INTERVAL;
             self.open(node);
         }
-        let (factory, sub) = self.port.as_ref()?;
+        let Some((factory, sub)) = self.port.as_ref() else {
+            self.present = false;
+            return None;
+        };
         let mut newest = None;
         loop {
             match sub.receive() {
@@ -77,20 +84,22 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
         }
         // The publisher count is read at most once per reopen interval, and only while
         // nothing arrives.
-        if newest.is_none() && now >= self.next_check {
+        if newest.is_some() {
+            self.present = true;
+        } else if now >= self.next_check {
             self.next_check = now + REOPEN_INTERVAL;
-            if factory.dynamic_config().number_of_publishers() == 0 {
+            self.present = factory.dynamic_config().number_of_publishers() > 0;
+            if !self.present {
                 self.port = None;
             }
         }
         newest
     }
 
-    /// Whether a publisher (the daemon) is registered.
+    /// Whether a publisher (the daemon) is registered, as of the last look (at most a
+    /// reopen interval old).
     pub fn publisher_present(&self) -> bool {
-        self.port
-            .as_ref()
-            .is_some_and(|(f, _)| f.dynamic_config().number_of_publishers() > 0)
+        self.port.is_some() && self.present
     }
 
     fn open(&mut self, node: &Node<ipc::Service>) {
@@ -108,6 +117,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
                 .create()
             {
                 Ok(sub) => {
+                    self.present = factory.dynamic_config().number_of_publishers() > 0;
                     self.port = Some((factory, sub));
                     self.error = None;
                 }

@@ -206,9 +206,9 @@ impl State {
 pub fn run(opts: &WatchOptions, stop: &AtomicBool) -> anyhow::Result<()> {
     let cfg =
         crate::zconf::session_config("client", &opts.endpoints, &[], opts.zenoh_config.as_deref())?;
-    let session = zenoh::open(cfg)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}; check --zenoh"))?;
+    let Some(session) = crate::zconf::open_retrying(cfg, stop)? else {
+        return Ok(());
+    };
     let state = Arc::new(Mutex::new(State::default()));
     let s = Arc::clone(&state);
     let _sub = session

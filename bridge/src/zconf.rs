@@ -46,3 +46,31 @@ pub fn session_config(
     }
     Ok(c)
 }
+
+/// Opens a session, retrying once a second while the endpoints cannot be reached (a
+/// client's first connection must succeed; after that Zenoh reconnects by itself).
+/// `None` when `stop` was set first.
+pub fn open_retrying(
+    config: zenoh::Config,
+    stop: &std::sync::atomic::AtomicBool,
+) -> anyhow::Result<Option<zenoh::Session>> {
+    use zenoh::Wait;
+    let mut warned = false;
+    loop {
+        match zenoh::open(config.clone()).wait() {
+            Ok(s) => return Ok(Some(s)),
+            Err(e) => {
+                if !warned {
+                    tracing::warn!("Zenoh network not reachable yet ({e}); retrying every second");
+                    warned = true;
+                }
+            }
+        }
+        for _ in 0..20 {
+            if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                return Ok(None);
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+    }
+}
