@@ -87,7 +87,9 @@ fn default_rate() -> f64 {
     10.0
 }
 fn default_poll() -> f64 {
-    1.0
+    // 1 ms cost 2.3-3.1 % of a core for 4 drives at 20 kHz on the loaded 2-core VM, 2 ms
+    // 1.7-1.8 % (issue 17: at most 2 %); the alarm delay it adds stays within 2 ms.
+    2.0
 }
 fn default_alarm_buffer() -> usize {
     1024
@@ -255,9 +257,10 @@ trip_c = 150
 "#;
 
     #[test]
-    fn defaults_are_ten_hertz_and_a_millisecond_poll() {
+    fn defaults_are_ten_hertz_and_a_two_millisecond_poll() {
         let c = BridgeConfig::parse(GOOD, "bridge.toml").unwrap();
         assert_eq!(c.estimate_rate_hz, 10.0);
+        assert_eq!(c.poll_interval_ms, 2.0);
         assert_eq!(c.namespace, "pmtemp");
         assert_eq!(c.drive_prefix(1), "pmtemp/plant-a/cab-1/drive-1");
         assert_eq!(c.cabinet_keys(), "pmtemp/plant-a/cab-1/**");

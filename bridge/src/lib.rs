@@ -7,11 +7,11 @@
 //! outside it publishes under `pmtemp/<site>/<cabinet>/drive-<n>/{estimate,status,alarm}`
 //! (JSON, [`messages`]) and answers queries for the last value of each key.
 //!
-//! * [`config`]: `bridge.toml`.
-//! * [`feed`]: reading the observer services.
-//! * [`bridge`]: the loop, decimation, alarms and their replay after an outage.
-//! * [`watch`]: the plant view (`pmtemp-bridge watch --zenoh ENDPOINT`).
-//! * [`zconf`]: Zenoh session configurations.
+//! * `config`: `bridge.toml`.
+//! * `feed`: reading the observer services.
+//! * `bridge`: the loop, decimation, alarms and their replay after an outage.
+//! * `watch`: the plant view (`pmtemp-bridge watch --zenoh ENDPOINT`).
+//! * `zconf`: Zenoh session configurations.
 
 pub mod bridge;
 pub mod config;

@@ -384,6 +384,20 @@ fn two_cabinets_one_router_every_drive_seen_no_alarm_lost_across_a_router_restar
         .find(|l| l.starts_with("SUMMARY "))
         .unwrap_or_else(|| panic!("no SUMMARY\n{}", diag()))
         .to_string();
+    // What the daemons counted as lost while bridges, router and network came and went
+    // (printed, not asserted: a loss here would be the VM's stall, which the pipeline
+    // tests judge under SCHED_FIFO).
+    let lost: Vec<String> = out
+        .lines()
+        .rev()
+        .filter(|l| l.starts_with("DRIVE "))
+        .take(all.len())
+        .filter_map(|l| {
+            let key = l.split_whitespace().nth(1)?;
+            Some(format!("{key}: {}", field(l, "lost=")?))
+        })
+        .collect();
+    println!("bridge plant test: samples lost per drive (daemon status): {lost:?}");
     println!(
         "bridge plant test: {raised} alarms raised, all received ({replayed} after the outage, replayed); {summary}"
     );

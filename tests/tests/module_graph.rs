@@ -11,7 +11,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 /// Crates of the workspace whose `src/` is checked.
-const CRATES: [&str; 7] = [
+const CRATES: [&str; 8] = [
     "shared",
     "tables",
     "recording",
@@ -19,6 +19,7 @@ const CRATES: [&str; 7] = [
     "service",
     "client",
     "tests",
+    "bridge",
 ];
 
 /// Module path → modules its code refers to (full paths, crate root = empty).
