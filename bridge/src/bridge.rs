@@ -67,7 +67,8 @@ impl Outbox {
         }
     }
 
-    /// Keeps `msg`; `delivered` says whether a subscriber was reachable when it was sent.
+    /// Keeps `msg`, dropping the oldest beyond the bound; `network_seen` (when a
+    /// subscriber was last reachable) tells whether a dropped one ever had a chance.
     fn keep(&mut self, raised: Instant, msg: AlarmMsg, network_seen: Option<Instant>) {
         if self.kept.len() == self.cap
             && let Some(oldest) = self.kept.pop_front()
@@ -145,7 +146,8 @@ fn state_name(status: Option<&DriveStatus>, present: bool) -> &'static str {
     }
 }
 
-/// Runs until `stop` is set. `ready` is called once Zenoh and iceoryx2 are set up.
+/// Runs until `stop` is set (SIGTERM, SIGINT); waits for the Zenoh network first if it
+/// cannot be reached.
 pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeStats> {
     let node = create_node(cfg.iceoryx2_config_file.as_deref())?;
     let zcfg = crate::zconf::session_config(
