@@ -3,7 +3,7 @@
  * as %.17g (exact), so that tests/tests/consumer_group.rs can compare them with what the
  * daemon published:
  *   EST seq=S sample_seq=Q kind=K flags=F t_c=T sigma_c=U
- * then `STATUS state=… samples_in=…`; exit 0. `ERROR <code> <message>` and exit 2 when the
+ * then `STATUS state=… samples_in=…` of a status that has seen samples; exit 0. `ERROR <code> <message>` and exit 2 when the
  * board cannot be opened; exit 3 when COUNT fresh estimates do not arrive in 20 s. */
 #define _POSIX_C_SOURCE 199309L /* nanosleep under -std=c11 */
 #include "pmtemp_client.h"
@@ -50,12 +50,18 @@ int main(int argc, char **argv) {
         printf("TIMEOUT after %ld fresh estimates\n", seen);
         return 3;
     }
+    /* The first status can be the one from before the first sample: wait for one that has
+     * seen samples. */
     pmtemp_drive_status st;
-    if (pmtemp_board_status(b, &st) == 1) {
-        printf("STATUS state=%u samples_in=%llu\n", st.state, (unsigned long long)st.samples_in);
-    } else {
-        printf("STATUS none\n");
+    for (int i = 0; i < 20000; i++) {
+        if (pmtemp_board_status(b, &st) == 1 && st.samples_in > 0) {
+            printf("STATUS state=%u samples_in=%llu\n", st.state,
+                   (unsigned long long)st.samples_in);
+            pmtemp_board_free(b);
+            return 0;
+        }
+        nanosleep(&pause, NULL);
     }
-    pmtemp_board_free(b);
-    return 0;
+    printf("TIMEOUT waiting for a status with samples\n");
+    return 3;
 }

@@ -2,7 +2,7 @@
 //! reads drive 0 of the namespace given as its argument from the consumer group's board
 //! (`pmtemp_client::BoardReader`), prints `EST seq=… sample_seq=… flags=… t_c=… sigma_c=…`
 //! for each of COUNT fresh estimates (floats as Rust prints them: they round-trip) and one
-//! `STATUS state=…` line, then exits 0; prints `ERROR <message>` and exits 2 when the
+//! `STATUS state=…` line of a status that has seen samples, then exits 0; prints `ERROR <message>` and exits 2 when the
 //! board cannot be opened, 3 when COUNT fresh estimates do not arrive in 20 s.
 
 use pmtemp_client::BoardReader;
@@ -40,8 +40,19 @@ fn main() {
         }
         std::thread::sleep(Duration::from_millis(1));
     }
-    match reader.status() {
-        Some(s) => println!("STATUS state={} samples_in={}", s.state, s.samples_in),
-        None => println!("STATUS none"),
+    // The first status can be the one from before the first sample (a status period is
+    // longer than 30 estimates take): wait for one that has seen samples.
+    loop {
+        match reader.status() {
+            Some(s) if s.samples_in > 0 => {
+                println!("STATUS state={} samples_in={}", s.state, s.samples_in);
+                return;
+            }
+            _ if start.elapsed() > Duration::from_secs(20) => {
+                println!("TIMEOUT waiting for a status with samples");
+                std::process::exit(3);
+            }
+            _ => std::thread::sleep(Duration::from_millis(5)),
+        }
     }
 }
