@@ -273,8 +273,11 @@ mod tests {
                 }
             })
         };
+        // Reads until 20 000 values were seen while the writer kept writing (a loaded
+        // machine may start the writer late: bounded by time, not by a loop count).
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
         let mut seen = 0;
-        for _ in 0..200_000 {
+        while seen < 20_000 && std::time::Instant::now() < deadline {
             if let Some(e) = cell.load::<TemperatureEstimate>() {
                 let k = e.sequence;
                 assert_eq!(
@@ -288,7 +291,7 @@ mod tests {
         }
         stop.store(true, Ordering::Relaxed);
         writer.join().unwrap();
-        assert!(seen > 0);
+        assert!(seen > 0, "the writer never wrote in 20 s");
     }
 
     #[test]
