@@ -104,6 +104,7 @@
 //! duration_s = 3
 //! speed_rpm = 1200
 //! iq_a = 50
+//! hold_s = 3
 //! "#).unwrap();
 //! let sim = pmtemp_sim::Simulator::new(&s).unwrap();
 //! assert_eq!(sim.len(), s.sample_count() - s.sample_rate_hz as u64 / 2);
