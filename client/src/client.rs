@@ -53,6 +53,7 @@ use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
+use pmtemp_shared::wake::WakeGuard;
 use pmtemp_shared::{
     DEFAULT_NAMESPACE, DriveStatus, LAYOUT_VERSION, ServiceNames, TemperatureEstimate, qos,
 };
@@ -287,6 +288,10 @@ pub struct ClientStats {
     pub ipc_errors: u64,
     /// Dead-node cleanups this client performed.
     pub dead_nodes_cleaned: u64,
+    /// `wait_next` waits that ended without a notification and then found an estimate
+    /// waiting: wake-ups iceoryx2 lost (or that came late), caught by the wait's bound
+    /// ([`pmtemp_shared::wake`]).
+    pub lost_wakeups: u64,
 }
 
 type EstimateFactory = publish_subscribe::PortFactory<ipc::Service, TemperatureEstimate, ()>;
@@ -347,6 +352,8 @@ pub struct Client {
     drive_id: u32,
     max_age: Duration,
     retry_ns: u64,
+    /// Bounds each `wait_next` slice, so that a lost wake-up costs ~1 ms, not `retry_ns`.
+    wake: WakeGuard,
     names: ServiceNamesIox,
     node: Node<ipc::Service>,
     ports: Option<Ports>,
@@ -550,6 +557,7 @@ impl Client {
             drive_id,
             max_age: config.max_age,
             retry_ns: duration_ns(config.retry_interval),
+            wake: WakeGuard::new(duration_ns(config.retry_interval)),
             names,
             node,
             ports: None,
@@ -599,15 +607,25 @@ impl Client {
         let start_ns = monotonic_now_ns();
         let deadline_ns = start_ns.saturating_add(duration_ns(timeout));
         let mut now_ns = start_ns;
+        // Whether the last wait reported a notification; `None` before the first wait.
+        let mut notified: Option<bool> = None;
         loop {
             self.maintain(now_ns);
-            if self.drain_estimates(now_ns) > 0 || now_ns >= deadline_ns {
+            let got = self.drain_estimates(now_ns);
+            if let Some(notified) = notified {
+                self.wake.after_wait(now_ns, got, notified);
+                self.held.stats.lost_wakeups = self.wake.lost_wakeups();
+            } else if got > 0 {
+                self.wake.after_wait(now_ns, got, true);
+            }
+            if got > 0 || now_ns >= deadline_ns {
                 return self.reading_at(monotonic_now_ns());
             }
-            let slice = Duration::from_nanos((deadline_ns - now_ns).min(self.retry_ns));
+            let slice = Duration::from_nanos((deadline_ns - now_ns).min(self.wake.slice_ns()));
+            notified = Some(false);
             match &self.ports {
                 Some(p) => match p.listener.timed_wait(|_| {}, slice) {
-                    Ok(_) => {}
+                    Ok(n) => notified = Some(n > 0),
                     Err(ListenerWaitError::InterruptSignal) => {
                         return self.reading_at(monotonic_now_ns());
                     }

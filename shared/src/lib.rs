@@ -12,12 +12,14 @@
 //!
 //! This crate holds layouts only: no maths, no I/O. [`board`] adds the layout of the
 //! consumer-group board and the seqlock that reads and writes its cells, the one place
-//! that needs `unsafe` (a value copied in and out as words).
+//! that needs `unsafe` (a value copied in and out as words). [`wake`] says how long an
+//! event-driven wait on these services may block (iceoryx2 0.10 can lose a wake-up).
 
 #![deny(unsafe_code)]
 
 #[allow(unsafe_code)]
 pub mod board;
+pub mod wake;
 
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};

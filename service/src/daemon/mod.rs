@@ -44,6 +44,7 @@ use anyhow::{Context, Result};
 use iceoryx2::prelude::{
     CallbackProgression, PayloadHeader, PortFactory, SignalHandlingMode, WaitSetBuilder,
 };
+use pmtemp_shared::wake::WakeGuard;
 use pmtemp_shared::{ServiceNames, TemperatureEstimate};
 
 use crate::ipc::{self, Svc, now_ns};
@@ -85,6 +86,8 @@ type Pipeline = DrivePipeline<pmtemp_tables::Estimator>;
 /// Samples taken from one drive per pass before the time-driven work (staleness, status)
 /// runs again; a backlog is worked off over several passes without waiting in between.
 const DRAIN_BATCH: usize = 1024;
+/// The longest wait of one pass: signals, reloads and status are looked at once per pass.
+const MAX_WAIT_NS: u64 = 100_000_000;
 
 /// How many samples of one drain share a clock read (their arrival time and their
 /// estimates' publish stamp). At ≈ 1 µs of work per sample the shared reading is at most
@@ -888,6 +891,11 @@ impl Daemon<'_> {
         // Timer strategy: the next tick, on absolute deadlines so that the rate does not
         // drift with the work done per tick.
         let mut next_tick = now_ns();
+        // Event and semaphore waits: bounded by a few sample gaps, because iceoryx2 can
+        // lose a wake-up (`pmtemp_shared::wake`); `None` while no such wait preceded.
+        let mut wake = WakeGuard::new(MAX_WAIT_NS);
+        let mut last_wait_notified: Option<bool> = None;
+        let mut lost_wakeups_logged = 0u64;
 
         let result = loop {
             if self.signals.stopping() {
@@ -916,6 +924,16 @@ impl Daemon<'_> {
             }
 
             let now = now_ns();
+            if let Some(notified) = last_wait_notified.take() {
+                wake.after_wait(now, received, notified);
+                if wake.lost_wakeups() >= lost_wakeups_logged.max(1) * 2 {
+                    lost_wakeups_logged = wake.lost_wakeups();
+                    tracing::debug!(
+                        "{} sample wake-up(s) lost by iceoryx2 so far, caught by the wait's bound",
+                        lost_wakeups_logged
+                    );
+                }
+            }
             for port in ports.iter_mut() {
                 if let Some(p) = self.pipelines.get_mut(&port.id)
                     && let Some(e) = p.on_tick(now)
@@ -955,7 +973,8 @@ impl Daemon<'_> {
                 .min()
                 .unwrap_or(u64::MAX)
                 .min(next_status)
-                .min(now + 100_000_000);
+                .min(now + MAX_WAIT_NS);
+            let notified_deadline = deadline.min(now + wake.slice_ns());
             let before_wait = now_ns();
             // When this pass means to run again; a wake-up much later than this is a
             // freeze of the daemon itself (see `excuse_own_freeze`).
@@ -981,28 +1000,35 @@ impl Daemon<'_> {
                     }
                 }
                 WaitStrategy::Event => {
-                    planned_wake = deadline;
-                    let timeout = Duration::from_nanos(deadline.saturating_sub(now_ns()));
+                    planned_wake = notified_deadline;
+                    let timeout = Duration::from_nanos(notified_deadline.saturating_sub(now_ns()));
                     if listeners.is_empty() {
                         std::thread::sleep(timeout);
                     } else {
+                        let mut notified = false;
                         waitset
                             .wait_and_process_once_with_timeout(
-                                |_| CallbackProgression::Continue,
+                                |_| {
+                                    notified = true;
+                                    CallbackProgression::Continue
+                                },
                                 timeout,
                             )
                             .context("waiting for sample notifications failed")?;
+                        last_wait_notified = Some(notified);
                     }
                 }
                 WaitStrategy::Semaphore => {
-                    planned_wake = deadline;
+                    planned_wake = notified_deadline;
                     match sem {
-                        Some(w) if deadline > now_ns() => {
+                        Some(w) if notified_deadline > now_ns() => {
                             // The alarm wakes the wait at the deadline; samples wake it
                             // through the producers' notifications.
-                            w.alarm.set(deadline);
+                            w.alarm.set(notified_deadline);
                             ipc::sem::blocking_wait(&w.listener)
                                 .context("waiting for sample notifications failed")?;
+                            // The semaphore does not tell an alarm from a sample wake-up.
+                            last_wait_notified = Some(now_ns() < notified_deadline);
                         }
                         Some(_) => {}
                         None => ipc::sleep_until_ns(deadline),

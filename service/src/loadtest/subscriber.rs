@@ -20,6 +20,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use iceoryx2::port::listener::ListenerWaitError;
+use pmtemp_shared::wake::WakeGuard;
 use pmtemp_shared::{DriveStatus, ServiceNames, TemperatureEstimate, flags};
 use serde::{Deserialize, Serialize};
 
@@ -104,6 +105,13 @@ pub struct SubscriberReport {
     pub daemon: Option<DaemonCounters>,
     /// Times the uds socket closed under the subscriber (the daemon stopped).
     pub disconnects: u64,
+    /// Event mode: waits that ended on their timeout (no notification) and then found
+    /// estimates waiting, i.e. wake-ups that were lost between daemon and here.
+    #[serde(default)]
+    pub event_timeouts_with_estimates: u64,
+    /// Event mode: waits that ended on their timeout with nothing waiting.
+    #[serde(default)]
+    pub event_timeouts_idle: u64,
 }
 
 /// Histograms and sequence bookkeeping.
@@ -232,32 +240,39 @@ impl Source {
         }
     }
 
-    /// Event mode: blocks until an estimate is signalled (or `timeout`).
-    fn wait_event(&mut self, timeout: Duration) -> Result<()> {
-        match self {
+    /// Event mode: blocks until an estimate is signalled (or `timeout`). Returns
+    /// whether the wait ended without a notification (on its timeout), as far as the
+    /// wake-up mechanism tells.
+    fn wait_event(&mut self, timeout: Duration) -> Result<bool> {
+        let started = now_ns();
+        let timed_out = || now_ns().saturating_sub(started) >= timeout.as_nanos() as u64;
+        Ok(match self {
             Source::Iceoryx2 { sem: Some(w), .. } => {
                 // The semaphore's own timed wait polls; the alarm ends the wait instead.
-                w.alarm.set(now_ns() + timeout.as_nanos() as u64);
+                w.alarm.set(started + timeout.as_nanos() as u64);
                 ipc::sem::blocking_wait(&w.listener)?;
+                timed_out()
             }
             Source::Iceoryx2 {
                 listener: Some(l), ..
             } => {
                 match l.timed_wait(|_| {}, timeout) {
+                    Ok(notifications) => notifications == 0 && timed_out(),
                     // A signal (SIGTERM ends the run): the caller checks its flag.
-                    Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                    Err(ListenerWaitError::InterruptSignal) => false,
                     Err(e) => anyhow::bail!("waiting for estimate events failed: {e:?}"),
                 }
             }
             Source::Iceoryx2 { listener: None, .. } | Source::Uds(None) => {
-                std::thread::sleep(timeout)
+                std::thread::sleep(timeout);
+                false
             }
             Source::Uds(Some(p)) => {
                 uds::wait_readable(&[p.raw_fd()], timeout.as_nanos() as u64)
                     .context("waiting on the estimates socket failed")?;
+                timed_out()
             }
-        }
-        Ok(())
+        })
     }
 }
 
@@ -373,9 +388,17 @@ pub fn run(opts: &SubscriberOptions, stop: &AtomicBool) -> Result<SubscriberRepo
 
     match opts.mode {
         SubscriberMode::Event => {
+            // Bounded as the client library bounds `wait_next` (`pmtemp_shared::wake`).
+            let mut wake = WakeGuard::new(50_000_000);
             while !stopped() {
-                source.wait_event(Duration::from_millis(50))?;
-                drain(&mut source, &mut rec, true)?;
+                let timed_out = source.wait_event(Duration::from_nanos(wake.slice_ns()))?;
+                let got = drain(&mut source, &mut rec, true)?;
+                wake.after_wait(now_ns(), got, !timed_out);
+                match (timed_out, got) {
+                    (false, _) => {}
+                    (true, 0) => rec.report.event_timeouts_idle += 1,
+                    (true, _) => rec.report.event_timeouts_with_estimates += 1,
+                }
                 status.poll(now_ns());
             }
         }
