@@ -95,6 +95,50 @@ iq_a = 160
 hold_s = 60
 "#;
 
+/// `demo-heatup` with a thermal time scale of 180: the magnet passes 110 °C within
+/// seconds, so protection levels change in a short test. `repeat` times the three load
+/// steps (1.6 s each, at 20 kHz).
+pub fn fast_heatup(repeat: u32) -> String {
+    format!(
+        r#"
+name = "fast-heatup"
+description = "demo-heatup, thermal time scale 180"
+seed = 51
+sample_rate_hz = 20000
+
+[thermal]
+time_scale = 180
+coolant_c = 40
+initial_magnet_c = 40
+initial_winding_c = 40
+initial_heatsink_c = 40
+
+[[steps]]
+label = "heavy varying load"
+speed_rpm = [2400, 3000, 3600]
+id_a = [-60, -100, -140]
+iq_a = [120, 160, 200]
+hold_s = 1.6
+speed_ramp_s = 0.5
+shuffle = true
+repeat = {repeat}
+"#
+    )
+}
+
+/// A loopback TCP port nobody listens on right now (for a Zenoh router of a test).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free loopback port")
+}
+
+/// Owned arguments from string slices.
+pub fn args(v: &[&str]) -> Vec<String> {
+    v.iter().map(|x| x.to_string()).collect()
+}
+
 /// A namespace no other test (or earlier run) uses.
 pub fn unique_namespace(tag: &str) -> String {
     let nanos = std::time::SystemTime::now()
@@ -115,16 +159,22 @@ pub struct Proc {
 impl Proc {
     /// Starts `pmtemp <args>`, with output to `<dir>/<name>.{out,err}`.
     pub fn pmtemp(name: &str, dir: &Path, args: &[String]) -> Proc {
+        Proc::start(name, dir, pmtemp_bin(), args)
+    }
+
+    /// Starts `bin <args>` (another program of the workspace, such as the bridge), with
+    /// output to `<dir>/<name>.{out,err}`.
+    pub fn start(name: &str, dir: &Path, bin: &Path, args: &[String]) -> Proc {
         let stdout_path = dir.join(format!("{name}.out"));
         let stderr_path = dir.join(format!("{name}.err"));
-        let child = Command::new(pmtemp_bin())
+        let child = Command::new(bin)
             .args(args)
             .env_remove("RUST_LOG")
             .stdin(Stdio::null())
             .stdout(File::create(&stdout_path).expect("create stdout file"))
             .stderr(File::create(&stderr_path).expect("create stderr file"))
             .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+            .unwrap_or_else(|e| panic!("cannot start {name} ({}): {e}", bin.display()));
         Proc {
             name: name.to_string(),
             child: Some(child),

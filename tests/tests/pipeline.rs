@@ -13,7 +13,7 @@ use pmtemp_client::protection::{FailSafeAction, Protection, ProtectionConfig, Pr
 use pmtemp_client::{Client, ClientConfig, Reading};
 use pmtemp_shared::{DriveState, TemperatureEstimate, flags};
 use pmtemp_tests::{
-    ACCURACY_TOLERANCE_C, Observer, Proc, collect, producer_args, producer_summary,
+    ACCURACY_TOLERANCE_C, Observer, Proc, collect, fast_heatup, producer_args, producer_summary,
     realtime_thread, unique_namespace, write_config,
 };
 
@@ -31,32 +31,6 @@ const DAEMON_RT: &str = "staleness_timeout_ms = 500.0\n[rt]\nsched_fifo_priority
 
 /// As [`DAEMON_RT`] with the production staleness timeout, for the fault test.
 const DAEMON_RT_50MS: &str = "staleness_timeout_ms = 50.0\n[rt]\nsched_fifo_priority = 40\n";
-
-/// `demo-heatup` with a faster thermal time scale: the magnet passes 110 °C in about a
-/// third of the time.
-const FAST_HEATUP: &str = r#"
-name = "fast-heatup"
-description = "demo-heatup, thermal time scale 180"
-seed = 51
-sample_rate_hz = 20000
-
-[thermal]
-time_scale = 180
-coolant_c = 40
-initial_magnet_c = 40
-initial_winding_c = 40
-initial_heatsink_c = 40
-
-[[steps]]
-label = "heavy varying load"
-speed_rpm = [2400, 3000, 3600]
-id_a = [-60, -100, -140]
-iq_a = [120, 160, 200]
-hold_s = 1.6
-speed_ramp_s = 0.5
-shuffle = true
-repeat = 1
-"#;
 
 fn daemon(dir: &std::path::Path, namespace: &str, extra: &str) -> Proc {
     let config = write_config(dir, namespace, 0, extra);
@@ -243,7 +217,7 @@ fn protection_derates_and_trips_when_the_magnet_overheats() {
     let _turn = serial();
     let dir = tempfile::tempdir().unwrap();
     let scenario = dir.path().join("fast-heatup.toml");
-    std::fs::write(&scenario, FAST_HEATUP).unwrap();
+    std::fs::write(&scenario, fast_heatup(1)).unwrap();
     let ns = unique_namespace("trip");
     let mut d = daemon(
         dir.path(),
