@@ -149,6 +149,7 @@ fn state_name(status: Option<&DriveStatus>, present: bool) -> &'static str {
 /// Runs until `stop` is set (SIGTERM, SIGINT); waits for the Zenoh network first if it
 /// cannot be reached.
 pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeStats> {
+    crate::rt::sched_fifo_or_warn(cfg.sched_fifo_priority, "bridge");
     let node = create_node(cfg.iceoryx2_config_file.as_deref())?;
     let zcfg = crate::zconf::session_config(
         cfg.zenoh.mode.as_deref().unwrap_or("client"),
@@ -204,9 +205,10 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeStats>
                 .encoding(Encoding::APPLICATION_JSON);
             let b = if alarm {
                 // Alarms wait for room in Zenoh's queue (never dropped there), skip
-                // batching and go before data.
+                // batching (express: sent at once, not held for a batch to fill) and
+                // take Zenoh's highest priority queue, ahead of the estimates and status.
                 b.congestion_control(CongestionControl::Block)
-                    .priority(Priority::InteractiveHigh)
+                    .priority(Priority::RealTime)
                     .express(true)
             } else {
                 b.congestion_control(CongestionControl::Drop)

@@ -38,6 +38,10 @@ pub struct BridgeConfig {
     /// last ones before a loss may have gone into a dead connection).
     #[serde(default = "default_replay_window")]
     pub alarm_replay_window_ms: f64,
+    /// SCHED_FIFO priority of the bridge (poll loop and Zenoh's threads), below the
+    /// daemon's; none: normal scheduling.
+    #[serde(default)]
+    pub sched_fifo_priority: Option<u8>,
     pub protection: ProtectionSettings,
     #[serde(default)]
     pub zenoh: ZenohSettings,
@@ -175,6 +179,14 @@ impl BridgeConfig {
             return Err((
                 "alarm_replay_window_ms",
                 format!("= {} must be in [0, 600000]", self.alarm_replay_window_ms),
+            ));
+        }
+        if let Some(p) = self.sched_fifo_priority
+            && !(1..=99).contains(&p)
+        {
+            return Err((
+                "sched_fifo_priority",
+                format!("= {p} must be 1..=99 (SCHED_FIFO range; leave it out for none)"),
             ));
         }
         if !(self.protection.max_age_ms > 0.0 && self.protection.max_age_ms.is_finite()) {

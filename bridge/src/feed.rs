@@ -102,6 +102,38 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
         self.port.is_some() && self.present
     }
 
+    /// Subscribes; when every observer slot is taken, first removes the ports of dead
+    /// nodes of this service (a `kill -9`ed bridge or watcher keeps its slot until then)
+    /// and tries once more. Only nodes iceoryx2 verified dead, of this one service: a
+    /// blanket delete of shared memory would pull the services from under the daemon.
+    fn subscribe(
+        &self,
+        factory: &PubSubFactory<ipc::Service, T, ()>,
+    ) -> Result<Subscriber<ipc::Service, T, ()>, SubscriberCreateError> {
+        let create = || {
+            factory
+                .subscriber_builder()
+                .buffer_size(SUBSCRIBER_BUFFER.max(self.history))
+                .history_request(self.history)
+                .create()
+        };
+        match create() {
+            Err(SubscriberCreateError::ExceedsMaxSupportedSubscribers) => {
+                let cleaned = factory.try_cleanup_dead_nodes();
+                if cleaned.cleanups == 0 {
+                    return Err(SubscriberCreateError::ExceedsMaxSupportedSubscribers);
+                }
+                tracing::info!(
+                    "removed the ports of {} dead node(s) holding observer slots of {}",
+                    cleaned.cleanups,
+                    self.name.as_str()
+                );
+                create()
+            }
+            other => other,
+        }
+    }
+
     fn open(&mut self, node: &Node<ipc::Service>) {
         match node
             .service_builder(&self.name)
@@ -110,12 +142,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
             .enable_safe_overflow(true)
             .open()
         {
-            Ok(factory) => match factory
-                .subscriber_builder()
-                .buffer_size(SUBSCRIBER_BUFFER.max(self.history))
-                .history_request(self.history)
-                .create()
-            {
+            Ok(factory) => match self.subscribe(&factory) {
                 Ok(sub) => {
                     self.present = factory.dynamic_config().number_of_publishers() > 0;
                     self.port = Some((factory, sub));
@@ -190,6 +217,15 @@ pub fn create_node(
         }
         None => Config::global_config().clone(),
     };
+    let mut config = config;
+    // No machine-wide scans for dead nodes (on creation and destruction of the node, and
+    // of every node of a service on each opening): each parses every node's details file,
+    // on the thread that polls for alarms, and dead nodes of other programs are not the
+    // bridge's to remove. It removes dead ports where they stand in its way, a full
+    // observer table (`Feed::subscribe`); the daemon cleans up at its start.
+    config.global.node.cleanup_dead_nodes_on_creation = false;
+    config.global.node.cleanup_dead_nodes_on_destruction = false;
+    config.global.service.cleanup_dead_nodes_on_open = false;
     pmtemp_client::registry::check_registry(&config).map_err(|e| anyhow::anyhow!("{e}"))?;
     let name = NodeName::new("pmtemp-bridge").map_err(|e| anyhow::anyhow!("{e:?}"))?;
     NodeBuilder::new()

@@ -11,11 +11,13 @@
 //! * `feed`: reading the observer services.
 //! * `bridge`: the loop, decimation, alarms and their replay after an outage.
 //! * `watch`: the plant view (`pmtemp-bridge watch --zenoh ENDPOINT`).
+//! * `rt`: SCHED_FIFO for the alarm path.
 //! * `zconf`: Zenoh session configurations.
 
 pub mod bridge;
 pub mod config;
 pub mod feed;
 pub mod messages;
+pub mod rt;
 pub mod watch;
 pub mod zconf;

@@ -47,6 +47,9 @@ enum Cmd {
         /// Zenoh configuration file (JSON5): TLS, credentials.
         #[arg(long)]
         zenoh_config: Option<PathBuf>,
+        /// SCHED_FIFO priority (1..=99) for the watcher and its Zenoh threads.
+        #[arg(long)]
+        rt_priority: Option<u8>,
     },
     /// A Zenoh router (for a plant without zenohd, and for tests).
     Router {
@@ -56,6 +59,9 @@ enum Cmd {
         /// Zenoh configuration file (JSON5): TLS, access control.
         #[arg(long)]
         zenoh_config: Option<PathBuf>,
+        /// SCHED_FIFO priority (1..=99) for the router's threads.
+        #[arg(long)]
+        rt_priority: Option<u8>,
     },
 }
 
@@ -106,7 +112,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             plain,
             duration_s,
             zenoh_config,
+            rt_priority,
         } => {
+            pmtemp_bridge::rt::sched_fifo_or_warn(rt_priority, "watch");
             let stop = stop_flag()?;
             let opts = pmtemp_bridge::watch::WatchOptions {
                 endpoints,
@@ -121,7 +129,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::Router {
             listen,
             zenoh_config,
+            rt_priority,
         } => {
+            pmtemp_bridge::rt::sched_fifo_or_warn(rt_priority, "router");
             let stop = stop_flag()?;
             let cfg = pmtemp_bridge::zconf::session_config(
                 "router",
