@@ -157,9 +157,13 @@ pub fn run(cfg: &BridgeConfig, stop: &AtomicBool) -> anyhow::Result<BridgeStats>
         &cfg.zenoh.listen,
         cfg.zenoh.config_file.as_deref(),
     )?;
-    let session = zenoh::open(zcfg).wait().map_err(|e| {
-        anyhow::anyhow!("cannot open the Zenoh session: {e}; check [zenoh] in bridge.toml")
-    })?;
+    // Retried here, not only by Zenoh's own settings: with a `config_file` those are the
+    // file's, and Zenoh's client default gives up when the first connection fails.
+    let Some(session) = crate::zconf::open_retrying(zcfg, stop)
+        .map_err(|e| anyhow::anyhow!("{e}; check [zenoh] in bridge.toml"))?
+    else {
+        return Ok(BridgeStats::default());
+    };
     let bridge_run = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));

@@ -11,7 +11,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use pmtemp_tests::{Proc, args, fast_heatup, free_port, unique_namespace};
-use support::{bridge, bridge_config, field, router, wait_for, watch};
+use support::{BridgeToml, bridge, field, router, wait_for, watch};
 
 struct Cabinet {
     name: String,
@@ -37,15 +37,15 @@ fn start_cabinet(dir: &Path, name: &str, endpoint: &str, scenario: &Path) -> Cab
         dir,
         &args(&["serve", "--config", daemon_path.to_str().unwrap()]),
     );
-    let config = bridge_config(
-        dir,
-        &format!("{name}-bridge"),
-        name,
-        &ns,
-        &DRIVES,
-        endpoint,
-        "",
-    );
+    let config = BridgeToml {
+        cabinet: name,
+        namespace: &ns,
+        drives: &DRIVES,
+        connect: endpoint,
+        top: "",
+        zenoh: "",
+    }
+    .write(dir, &format!("{name}-bridge"));
     let bridge = bridge(dir, &format!("{name}-bridge"), &config);
     let mut c = Cabinet {
         name: name.into(),
@@ -231,7 +231,10 @@ fn two_cabinets_one_router_every_drive_seen_no_alarm_lost_across_a_router_restar
         .and_then(|v| v.parse().ok())
         .unwrap_or_else(|| panic!("no alarm latency measured\n{}", diag()));
     // Issue 17 wants 10 ms; a shared 2-core CI machine stalls processes for tens of ms,
-    // so the test only catches a broken path (the figure is printed, and reported).
+    // so the test only catches a broken path (the figure is printed, and reported; many
+    // alarms: bridge/scripts/latency.sh). Everything runs at normal priority here: with
+    // the two producers at SCHED_FIFO (busy 20 kHz pacers, one per core) a real-time
+    // alarm path below them starved, p50 19 ms and p99 154 ms in one run.
     assert!(p99 < 200.0, "alarm latency p99 {p99} ms\n{}", diag());
     r.terminate(Duration::from_secs(10));
     for c in &mut cabinets {

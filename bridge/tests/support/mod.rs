@@ -43,29 +43,33 @@ pub fn watch(dir: &Path, name: &str, endpoint: &str, extra: &[&str]) -> Proc {
     Proc::start(name, dir, &bridge_bin(), &a)
 }
 
-/// Writes `<dir>/<name>.toml` for one cabinet's bridge (thresholds for `fast_heatup`)
-/// and returns its path; `extra` is appended (more top-level keys must come first, so it
-/// may only add to `[zenoh]`).
-pub fn bridge_config(
-    dir: &Path,
-    name: &str,
-    cabinet: &str,
-    ns: &str,
-    drives: &[u32],
-    connect: &str,
-    extra: &str,
-) -> PathBuf {
-    let path = dir.join(format!("{name}.toml"));
-    std::fs::write(
-        &path,
-        format!(
-            "site = \"test-plant\"\ncabinet = \"{cabinet}\"\ndrives = {drives:?}\nnamespace = \
-             \"{ns}\"\n[protection]\nwarn_c = 50.0\nderate_c = 60.0\ntrip_c = 70.0\n\
-             hysteresis_c = 0.5\nmax_age_ms = 200.0\n[zenoh]\nconnect = [\"{connect}\"]\n{extra}"
-        ),
-    )
-    .unwrap();
-    path
+/// One cabinet's `bridge.toml` (thresholds for `fast_heatup`): `top` adds top-level
+/// keys, `zenoh` keys of `[zenoh]`.
+pub struct BridgeToml<'a> {
+    pub cabinet: &'a str,
+    pub namespace: &'a str,
+    pub drives: &'a [u32],
+    pub connect: &'a str,
+    pub top: &'a str,
+    pub zenoh: &'a str,
+}
+
+impl BridgeToml<'_> {
+    /// Writes `<dir>/<name>.toml` and returns its path.
+    pub fn write(&self, dir: &Path, name: &str) -> PathBuf {
+        let path = dir.join(format!("{name}.toml"));
+        std::fs::write(
+            &path,
+            format!(
+                "site = \"test-plant\"\ncabinet = \"{}\"\ndrives = {:?}\nnamespace = \"{}\"\n{}\n\
+                 [protection]\nwarn_c = 50.0\nderate_c = 60.0\ntrip_c = 70.0\nhysteresis_c = \
+                 0.5\nmax_age_ms = 200.0\n[zenoh]\nconnect = [\"{}\"]\n{}\n",
+                self.cabinet, self.drives, self.namespace, self.top, self.connect, self.zenoh
+            ),
+        )
+        .unwrap();
+        path
+    }
 }
 
 /// Starts `pmtemp-bridge run --config <config>`.
