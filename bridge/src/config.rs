@@ -292,6 +292,18 @@ trip_c = 150
         let bad = format!("{GOOD}\n[zenoh]\nmode = \"router\"\n");
         let e = BridgeConfig::parse(&bad, "b.toml").unwrap_err().to_string();
         assert!(e.contains("`zenoh.mode`"), "{e}");
+        let bad = GOOD.replace(
+            "drives = [0, 1]",
+            "drives = [0, 1]\nsched_fifo_priority = 0",
+        );
+        let e = BridgeConfig::parse(&bad, "b.toml").unwrap_err().to_string();
+        assert!(e.contains("`sched_fifo_priority`"), "{e}");
+        let good = GOOD.replace(
+            "drives = [0, 1]",
+            "drives = [0, 1]\nsched_fifo_priority = 20",
+        );
+        let c = BridgeConfig::parse(&good, "b.toml").unwrap();
+        assert_eq!(c.sched_fifo_priority, Some(20));
         let bad = GOOD.replace("drives = [0, 1]", "drives = [0, 1]\ncolour = 3");
         let e = BridgeConfig::parse(&bad, "b.toml").unwrap_err().to_string();
         assert!(e.contains("b.toml") && e.contains("colour"), "{e}");
