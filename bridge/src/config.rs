@@ -38,6 +38,10 @@ pub struct BridgeConfig {
     /// last ones before a loss may have gone into a dead connection).
     #[serde(default = "default_replay_window")]
     pub alarm_replay_window_ms: f64,
+    /// SCHED_FIFO priority of the bridge (poll loop and Zenoh's threads), below the
+    /// daemon's; none: normal scheduling.
+    #[serde(default)]
+    pub sched_fifo_priority: Option<u8>,
     pub protection: ProtectionSettings,
     #[serde(default)]
     pub zenoh: ZenohSettings,
@@ -177,6 +181,14 @@ impl BridgeConfig {
                 format!("= {} must be in [0, 600000]", self.alarm_replay_window_ms),
             ));
         }
+        if let Some(p) = self.sched_fifo_priority
+            && !(1..=99).contains(&p)
+        {
+            return Err((
+                "sched_fifo_priority",
+                format!("= {p} must be 1..=99 (SCHED_FIFO range; leave it out for none)"),
+            ));
+        }
         if !(self.protection.max_age_ms > 0.0 && self.protection.max_age_ms.is_finite()) {
             return Err((
                 "protection.max_age_ms",
@@ -280,6 +292,18 @@ trip_c = 150
         let bad = format!("{GOOD}\n[zenoh]\nmode = \"router\"\n");
         let e = BridgeConfig::parse(&bad, "b.toml").unwrap_err().to_string();
         assert!(e.contains("`zenoh.mode`"), "{e}");
+        let bad = GOOD.replace(
+            "drives = [0, 1]",
+            "drives = [0, 1]\nsched_fifo_priority = 0",
+        );
+        let e = BridgeConfig::parse(&bad, "b.toml").unwrap_err().to_string();
+        assert!(e.contains("`sched_fifo_priority`"), "{e}");
+        let good = GOOD.replace(
+            "drives = [0, 1]",
+            "drives = [0, 1]\nsched_fifo_priority = 20",
+        );
+        let c = BridgeConfig::parse(&good, "b.toml").unwrap();
+        assert_eq!(c.sched_fifo_priority, Some(20));
         let bad = GOOD.replace("drives = [0, 1]", "drives = [0, 1]\ncolour = 3");
         let e = BridgeConfig::parse(&bad, "b.toml").unwrap_err().to_string();
         assert!(e.contains("b.toml") && e.contains("colour"), "{e}");
