@@ -120,24 +120,74 @@ fn reads<M: Measurement + 'static>(c: &mut Criterion<M>, clock: &str) {
     });
     g.finish();
 
-    let rec = capture(CSV_ROWS);
-    let csv = dir.path().join("capture.csv");
-    recording::write(&csv, &rec).expect("write csv");
-    let text = std::fs::read(&csv).expect("read back");
-    // Both readers read the same bytes from memory, so that the file system's cache
-    // does not take part in the ratio.
     let mut g = c.benchmark_group(format!("csv_read/{clock}"));
     g.throughput(Throughput::Elements(CSV_ROWS as u64));
     g.sample_size(10);
-    g.bench_function("old_reader_200k_rows_13_columns", |b| {
-        b.iter(|| black_box(old_csv::read(&text[..]).expect("old reader")))
-    });
-    g.bench_function("simd_csv_200k_rows_13_columns", |b| {
-        b.iter(|| {
-            black_box(pmtemp_recording::csv_io::read_csv(&text[..], &csv, &opts).expect("read csv"))
-        })
-    });
+    // Full precision (the writer's shortest round-trip text, mostly 15-17 significant
+    // digits: the costliest to parse), and 7 significant digits, what measurement
+    // systems typically export (a float32 channel holds about 7).
+    for (suffix, digits) in [("", None), ("_7_digits", Some(7))] {
+        let mut rec = capture(CSV_ROWS);
+        if let Some(d) = digits {
+            round_channels(&mut rec, d);
+        }
+        let csv = dir.path().join(format!("capture{suffix}.csv"));
+        recording::write(&csv, &rec).expect("write csv");
+        let text = std::fs::read(&csv).expect("read back");
+        // Both readers read the same bytes from memory, so that the file system's cache
+        // does not take part in the ratio. The new reader is told the input's size, as
+        // `recording::read` tells it the file's length.
+        g.bench_function(format!("old_reader_200k_rows_13_columns{suffix}"), |b| {
+            b.iter(|| black_box(old_csv::read(&text[..]).expect("old reader")))
+        });
+        g.bench_function(format!("simd_csv_200k_rows_13_columns{suffix}"), |b| {
+            b.iter(|| {
+                black_box(
+                    pmtemp_recording::csv_io::read_csv_sized(
+                        &text[..],
+                        Some(text.len() as u64),
+                        &csv,
+                        &opts,
+                    )
+                    .expect("read csv"),
+                )
+            })
+        });
+    }
     g.finish();
+}
+
+/// Rounds every channel to `digits` significant digits.
+fn round_channels(rec: &mut Recording, digits: usize) {
+    let round = |v: &mut f64| {
+        *v = format!("{:.*e}", digits - 1, *v)
+            .parse()
+            .expect("a formatted number parses");
+    };
+    for ch in [
+        &mut rec.t_s,
+        &mut rec.id_a,
+        &mut rec.iq_a,
+        &mut rec.vd_ref_v,
+        &mut rec.vq_ref_v,
+        &mut rec.omega_e_rad_s,
+    ] {
+        ch.iter_mut().for_each(round);
+    }
+    for ch in [
+        &mut rec.id_ref_a,
+        &mut rec.iq_ref_a,
+        &mut rec.theta_e_rad,
+        &mut rec.vdc_v,
+        &mut rec.t_magnet_c,
+        &mut rec.t_winding_c,
+        &mut rec.t_coolant_c,
+    ]
+    .into_iter()
+    .flatten()
+    {
+        ch.iter_mut().for_each(round);
+    }
 }
 
 fn writes(c: &mut Criterion) {

@@ -26,6 +26,9 @@ use pmtemp_tables::recording::Recording;
 use crate::error::{Location, RecordingError};
 use crate::schema::{Builder, Checker, Mode, Plan, ReadOptions, validate_for_writing};
 
+/// Rows read before the columns are sized from the length of a row.
+const SIZE_SAMPLE_ROWS: u64 = 1024;
+
 /// What the header reader leaves in its buffer, followed by the rest of the input.
 type Rest<R> = std::io::Chain<Cursor<Vec<u8>>, R>;
 
@@ -114,6 +117,17 @@ pub struct CsvReader<R: Read> {
     header_line: u64,
     record: csv::ByteRecord,
     row: Vec<f64>,
+    /// Columns that [`Checker::check_row`] would look at (required, or time), so that
+    /// the others are not visited per row.
+    checked: Vec<usize>,
+    /// Size of the whole input, when known ([`CsvReader::input_size`]), to size the
+    /// columns once instead of growing them by doubling.
+    input_size: Option<u64>,
+    /// Bytes of the metadata and header lines, and bytes per row measured on the first
+    /// [`SIZE_SAMPLE_ROWS`] rows.
+    header_bytes: u64,
+    bytes_per_row: Option<f64>,
+    rows_read: u64,
     builder: Builder,
     checker: Checker,
     skip_bad_rows: bool,
@@ -182,6 +196,7 @@ impl<R: Read> CsvReader<R> {
         let mut input = BufReader::with_capacity(1 << 16, input);
         let mut metadata = Vec::new();
         let mut line_no = 0u64;
+        let mut header_bytes = 0u64;
         let mut raw = Vec::new();
         let header_text = loop {
             raw.clear();
@@ -194,6 +209,7 @@ impl<R: Read> CsvReader<R> {
                 });
             }
             line_no += 1;
+            header_bytes += n as u64;
             let text = std::str::from_utf8(&raw).map_err(|_| RecordingError::Csv {
                 path: path.to_path_buf(),
                 location: Location::Line(line_no),
@@ -258,8 +274,16 @@ impl<R: Read> CsvReader<R> {
         let buffered = input.buffer().to_vec();
         let rest = Cursor::new(buffered).chain(input.into_inner());
         let lines = SharedLines::default();
+        let checked = (0..plan.columns.len())
+            .filter(|&i| plan.columns[i].required || plan.time_column == Some(i))
+            .collect();
         Ok(CsvReader {
             row: vec![0.0; plan.columns.len()],
+            checked,
+            input_size: None,
+            header_bytes,
+            bytes_per_row: None,
+            rows_read: 0,
             plan,
             rows: simd_csv::ZeroCopyReaderBuilder::new()
                 .has_headers(false)
@@ -282,6 +306,28 @@ impl<R: Read> CsvReader<R> {
         })
     }
 
+    /// Tells the reader how many bytes the whole input holds (a file's length), so that
+    /// it can size its columns from the length of the first rows: growing 13 columns by
+    /// doubling cost about a tenth of the read (copies and page faults, perf on the
+    /// bench). A wrong size costs only memory or growth, never rows.
+    pub fn input_size(&mut self, bytes: u64) {
+        self.input_size = Some(bytes);
+    }
+
+    /// Reserves room for the rows the input is expected to still hold, once the first
+    /// rows have shown how long a row is; never beyond `max_rows` in the chunk.
+    fn reserve_rows(&mut self, max_rows: usize) {
+        let (Some(total), Some(per_row)) = (self.input_size, self.bytes_per_row) else {
+            return;
+        };
+        let left = total.saturating_sub(self.header_bytes + self.rows.position()) as f64;
+        // A little over the estimate, so that rows slightly longer than the first ones
+        // do not trigger one doubling at the very end.
+        let expected = (left / per_row * 1.05) as usize + 64;
+        let room = max_rows.saturating_sub(self.builder.rows()).min(expected);
+        self.builder.reserve(room);
+    }
+
     pub fn metadata(&self) -> &[(String, String)] {
         &self.plan.metadata
     }
@@ -301,12 +347,15 @@ impl<R: Read> CsvReader<R> {
         if self.done {
             return Ok(None);
         }
+        self.reserve_rows(max_rows);
         while self.builder.rows() < max_rows {
             if self.overflow.is_some() {
                 self.next_overflow_row()?;
                 continue;
             }
-            let (result, resplit) = match self.rows.read_byte_record() {
+            // The row's error, if any; the row itself goes straight into the columns,
+            // so that the common case moves no `Result` of the large error type.
+            let (failed, resplit) = match self.rows.read_byte_record() {
                 Ok(None) => {
                     self.done = true;
                     break;
@@ -316,21 +365,27 @@ impl<R: Read> CsvReader<R> {
                     if memchr::memchr3(b'"', b'\r', b'\n', slice).is_some() {
                         let mut bytes = slice.to_vec();
                         bytes.push(b'\n');
-                        (Ok(false), Some(bytes))
+                        (None, Some(bytes))
                     } else if record.len() == 1 && slice.trim_ascii().is_empty() {
                         // A line of spaces is a blank line.
                         continue;
                     } else {
                         let first = record.get(0).unwrap_or_default();
-                        let r = parse_row(
+                        match parse_row(
                             &self.plan,
+                            &self.checked,
                             &mut self.row,
                             &mut self.checker,
                             record.len(),
                             first,
                             record.iter(),
-                        );
-                        (r.map(|()| true), None)
+                        ) {
+                            Ok(()) => {
+                                self.builder.push_row(&self.row);
+                                (None, None)
+                            }
+                            Err(e) => (Some(e), None),
+                        }
                     }
                 }
                 Err(e) => {
@@ -353,6 +408,12 @@ impl<R: Read> CsvReader<R> {
             if self.since_lookup >= 4096 {
                 self.line_of_last_record();
             }
+            self.rows_read += 1;
+            if self.rows_read == SIZE_SAMPLE_ROWS {
+                let bytes = self.rows.position();
+                self.bytes_per_row = Some((bytes as f64 / SIZE_SAMPLE_ROWS as f64).max(1.0));
+                self.reserve_rows(max_rows);
+            }
             if let Some(bytes) = resplit {
                 // A record split again: its rows' lines count on from its first line.
                 let line_no = self.line_of_last_record();
@@ -367,7 +428,9 @@ impl<R: Read> CsvReader<R> {
                 });
                 continue;
             }
-            self.accept(result, None)?;
+            if let Some(e) = failed {
+                self.accept(Err(e), None)?;
+            }
         }
         if self.done && self.builder.rows() == 0 {
             return Ok(None);
@@ -392,9 +455,7 @@ impl<R: Read> CsvReader<R> {
         match result {
             Ok(false) => Ok(()),
             Ok(true) => {
-                for (dst, &v) in self.builder.values.iter_mut().zip(&self.row) {
-                    dst.push(v);
-                }
+                self.builder.push_row(&self.row);
                 Ok(())
             }
             Err(mut e) => {
@@ -432,6 +493,7 @@ impl<R: Read> CsvReader<R> {
                     let first = self.record.get(0).unwrap_or_default();
                     parse_row(
                         &self.plan,
+                        &self.checked,
                         &mut self.row,
                         &mut self.checker,
                         self.record.len(),
@@ -459,6 +521,7 @@ impl<R: Read> CsvReader<R> {
 /// the line only once the splitter lets go of the record.
 fn parse_row<'c>(
     plan: &Plan,
+    checked: &[usize],
     row: &mut [f64],
     checker: &mut Checker,
     n_fields: usize,
@@ -518,7 +581,7 @@ fn parse_row<'c>(
             }
         };
     }
-    checker.check_row(plan, row, location)
+    checker.check_row_columns(plan, checked, row, location)
 }
 
 /// Reads a whole CSV recording.
@@ -536,7 +599,21 @@ pub fn read_csv_counting<R: Read>(
     path: &Path,
     opts: &ReadOptions,
 ) -> Result<(Recording, ReadReport), RecordingError> {
+    read_csv_sized(input, None, path, opts)
+}
+
+/// Reads a whole CSV recording of `input_size` bytes (a file's length, if known; see
+/// [`CsvReader::input_size`]) and says what was skipped.
+pub fn read_csv_sized<R: Read>(
+    input: R,
+    input_size: Option<u64>,
+    path: &Path,
+    opts: &ReadOptions,
+) -> Result<(Recording, ReadReport), RecordingError> {
     let mut reader = CsvReader::new(input, path, opts)?;
+    if let Some(n) = input_size {
+        reader.input_size(n);
+    }
     let rec = match reader.next_chunk(usize::MAX)? {
         Some(r) => r,
         // A header without rows is a valid, empty recording.

@@ -132,7 +132,8 @@ pub fn read_counting(
     match Format::from_path(path)? {
         Format::Csv => {
             let file = File::open(path).map_err(|e| RecordingError::io(path, "cannot open", e))?;
-            csv_io::read_csv_counting(file, path, opts)
+            let size = file.metadata().ok().map(|m| m.len());
+            csv_io::read_csv_sized(file, size, path, opts)
         }
         Format::Binary => Ok((binary::read_binary_file(path, opts)?, ReadReport::default())),
         Format::Parquet => Ok((
@@ -213,7 +214,14 @@ impl RecordingReader {
         let format = Format::from_path(path)?;
         let file = File::open(path).map_err(|e| RecordingError::io(path, "cannot open", e))?;
         let inner = match format {
-            Format::Csv => ReaderInner::Csv(Box::new(CsvReader::new(file, path, opts)?)),
+            Format::Csv => {
+                let size = file.metadata().ok().map(|m| m.len());
+                let mut r = CsvReader::new(file, path, opts)?;
+                if let Some(n) = size {
+                    r.input_size(n);
+                }
+                ReaderInner::Csv(Box::new(r))
+            }
             Format::Parquet => {
                 ReaderInner::Parquet(Box::new(ParquetReader::new(file, path, opts)?))
             }

@@ -480,6 +480,26 @@ impl Checker {
         Ok(())
     }
 
+    /// [`Checker::check_row`] looking only at the columns `checked` (ascending), which
+    /// must include every required column and the time column: the others are never
+    /// refused, and skipping them saves a visit per cell.
+    pub fn check_row_columns(
+        &mut self,
+        plan: &Plan,
+        checked: &[usize],
+        row: &[f64],
+        location: impl Fn() -> Location,
+    ) -> Result<(), RecordingError> {
+        let before = self.last_t_s;
+        for &col in checked {
+            if let Err(e) = self.check(plan, col, row[col], &location) {
+                self.last_t_s = before;
+                return Err(e);
+            }
+        }
+        Ok(())
+    }
+
     /// Checks a run of values of one column; `location(k)` names the `k`-th of them.
     pub fn check_slice(
         &mut self,
@@ -518,6 +538,14 @@ impl Builder {
     pub fn reserve(&mut self, rows: usize) {
         for v in &mut self.values {
             v.reserve(rows);
+        }
+    }
+
+    /// Appends one row, values in plan column order.
+    #[inline]
+    pub fn push_row(&mut self, row: &[f64]) {
+        for (dst, &v) in self.values.iter_mut().zip(row) {
+            dst.push(v);
         }
     }
 
