@@ -309,7 +309,9 @@ impl<R: Read> CsvReader<R> {
     /// Tells the reader how many bytes the whole input holds (a file's length), so that
     /// it can size its columns from the length of the first rows: growing 13 columns by
     /// doubling cost about a tenth of the read (copies and page faults, perf on the
-    /// bench). A wrong size costs only memory or growth, never rows.
+    /// bench). A wrong size costs only memory or growth, never rows; the room reserved
+    /// is at most about 4 × the bytes left (a row of `n` cells has at least `2n` bytes,
+    /// and holds `8n` bytes of values), and what is left unused is given back at the end.
     pub fn input_size(&mut self, bytes: u64) {
         self.input_size = Some(bytes);
     }
@@ -411,7 +413,10 @@ impl<R: Read> CsvReader<R> {
             self.rows_read += 1;
             if self.rows_read == SIZE_SAMPLE_ROWS {
                 let bytes = self.rows.position();
-                self.bytes_per_row = Some((bytes as f64 / SIZE_SAMPLE_ROWS as f64).max(1.0));
+                // A row of n cells has at least 2n bytes (rows skipped as bad may be
+                // shorter): the bound that keeps the reservation within 4 × the input.
+                let shortest = 2.0 * self.plan.columns.len() as f64;
+                self.bytes_per_row = Some((bytes as f64 / SIZE_SAMPLE_ROWS as f64).max(shortest));
                 self.reserve_rows(max_rows);
             }
             if let Some(bytes) = resplit {
@@ -434,6 +439,10 @@ impl<R: Read> CsvReader<R> {
         }
         if self.done && self.builder.rows() == 0 {
             return Ok(None);
+        }
+        if self.done {
+            // The estimate can overshoot when the first rows were shorter than the rest.
+            self.builder.shrink_oversized();
         }
         Ok(Some(self.builder.take(&self.plan)))
     }

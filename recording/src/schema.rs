@@ -549,6 +549,15 @@ impl Builder {
         }
     }
 
+    /// Gives back reserved room that is more than an eighth of the rows collected.
+    pub fn shrink_oversized(&mut self) {
+        for v in &mut self.values {
+            if v.capacity() - v.len() > v.len() / 8 {
+                v.shrink_to_fit();
+            }
+        }
+    }
+
     /// Rows collected since the last [`Builder::take`].
     pub fn rows(&self) -> usize {
         self.values.first().map_or(0, Vec::len)

@@ -114,3 +114,39 @@ fn lines_ended_by_a_lone_carriage_return_are_refused_not_read_as_empty() {
         "{e}"
     );
 }
+
+/// The size hint only sizes the columns: any hint, right or wrong, reads the same rows
+/// and skips the same ones, also past the rows the row length is measured on.
+#[test]
+fn the_input_size_changes_nothing_read() {
+    use pmtemp_recording::csv_io::read_csv_sized;
+    let mut text = String::from(HEADER);
+    for k in 0..5000 {
+        if k % 997 == 3 {
+            text.push_str("bad,row\n");
+        } else if k < 1500 {
+            text.push_str(&format!("{k},1,2,3,4,5\n"));
+        } else {
+            // Longer rows after the measured ones: the estimate falls short.
+            text.push_str(&format!(
+                "{k},1.234567,2.345678,3.456789,4.567891,5.678912\n"
+            ));
+        }
+    }
+    let opts = ReadOptions {
+        skip_bad_rows: true,
+        ..ReadOptions::default()
+    };
+    let path = Path::new("h.csv");
+    let (want, want_report) = read_csv_counting(text.as_bytes(), path, &opts).unwrap();
+    let n = text.len() as u64;
+    for hint in [0, 10, n / 3, n, 50 * n] {
+        let (got, report) = read_csv_sized(text.as_bytes(), Some(hint), path, &opts).unwrap();
+        assert_eq!(got, want, "hint {hint}");
+        assert_eq!(report.skipped_rows, want_report.skipped_rows, "hint {hint}");
+        for ch in [&got.t_s, &got.vq_ref_v] {
+            assert!(ch.capacity() <= ch.len() + ch.len() / 8, "hint {hint}");
+        }
+    }
+    assert_eq!(want.t_s.len(), 4994);
+}
