@@ -288,10 +288,10 @@ pub struct ClientStats {
     pub ipc_errors: u64,
     /// Dead-node cleanups this client performed.
     pub dead_nodes_cleaned: u64,
-    /// `wait_next` waits that ended without a notification and then found an estimate
-    /// waiting: wake-ups iceoryx2 lost (or that came late), caught by the wait's bound
+    /// `wait_next` waits that lasted their whole bound and then found an estimate
+    /// waiting: wake-ups iceoryx2 lost, or that the scheduler delayed past the bound
     /// ([`pmtemp_shared::wake`]).
-    pub lost_wakeups: u64,
+    pub late_wakeups: u64,
 }
 
 type EstimateFactory = publish_subscribe::PortFactory<ipc::Service, TemperatureEstimate, ()>;
@@ -614,7 +614,7 @@ impl Client {
             let got = self.drain_estimates(now_ns);
             if let Some(notified) = notified {
                 self.wake.after_wait(now_ns, got, notified);
-                self.held.stats.lost_wakeups = self.wake.lost_wakeups();
+                self.held.stats.late_wakeups = self.wake.late_wakeups();
             } else if got > 0 {
                 self.wake.after_wait(now_ns, got, true);
             }
@@ -623,9 +623,16 @@ impl Client {
             }
             let slice = Duration::from_nanos((deadline_ns - now_ns).min(self.wake.slice_ns()));
             notified = Some(false);
+            let wait_start_ns = monotonic_now_ns();
             match &self.ports {
                 Some(p) => match p.listener.timed_wait(|_| {}, slice) {
-                    Ok(n) => notified = Some(n > 0),
+                    // By the time, not the count: a lost wake-up leaves its event bits
+                    // set, and the wait that ends on its timeout reports them.
+                    Ok(_) => {
+                        notified = Some(
+                            monotonic_now_ns().saturating_sub(wait_start_ns) < duration_ns(slice),
+                        )
+                    }
                     Err(ListenerWaitError::InterruptSignal) => {
                         return self.reading_at(monotonic_now_ns());
                     }

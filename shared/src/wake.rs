@@ -11,7 +11,9 @@
 //! trigger pending, and every later notification is skipped until the listener's wait
 //! ends on its own timeout. Measured here (`pmtemp loadtest --wait event --subscriber
 //! event`, 20 kHz, normal priority, loaded machine): 24 waits in 15 s ended on their
-//! 50 ms timeout with estimates waiting, and the estimates' tail followed the timeout.
+//! 50 ms timeout with estimates waiting, and the estimates' tail at the subscriber
+//! followed the timeout (p99.9 38–48 ms, max 53–59 ms; with this bound 4.2–4.7 ms and
+//! 8–12 ms in the same runs, docs/loadtest/RESULTS.md).
 //!
 //! So a wait must not rely on the notification alone: [`WakeGuard`] bounds it by a
 //! few of the recent gaps between arrivals (at least [`WakeGuard::MIN_SLICE_NS`]), and
@@ -29,7 +31,7 @@ pub struct WakeGuard {
     /// Smoothed gap between passes that found data (1/8 weight for the newest).
     gap_ns: u64,
     empty_waits: u32,
-    lost_wakeups: u64,
+    late_wakeups: u64,
 }
 
 impl WakeGuard {
@@ -48,7 +50,7 @@ impl WakeGuard {
             last_data_ns: None,
             gap_ns: 0,
             empty_waits: 0,
-            lost_wakeups: 0,
+            late_wakeups: 0,
         }
     }
 
@@ -63,17 +65,23 @@ impl WakeGuard {
     }
 
     /// A wait ended (on a notification or not), and draining afterwards found `got`
-    /// items at `now_ns`. `notified`: whether the wait reported a notification; data
-    /// found after a wait that reported none is a lost wake-up (see the module).
+    /// items at `now_ns`. `notified`: whether the wait ended before its bound; data
+    /// found after a wait that lasted its whole bound is a lost (or very late) wake-up.
+    /// Judge it by the time: the event bits of a lost wake-up are still set, so the
+    /// wait that ends on its timeout reports them as notifications.
     pub fn after_wait(&mut self, now_ns: u64, got: usize, notified: bool) {
         if got == 0 {
             self.empty_waits = self.empty_waits.saturating_add(1);
             return;
         }
         if !notified {
-            self.lost_wakeups += 1;
+            self.late_wakeups += 1;
         }
-        if let Some(last) = self.last_data_ns {
+        // A gap that spans empty waits is a pause of the stream, not its rate: it would
+        // stretch the bound for long after the stream is back.
+        if let Some(last) = self.last_data_ns
+            && self.empty_waits == 0
+        {
             let gap = now_ns.saturating_sub(last);
             self.gap_ns = if self.gap_ns == 0 {
                 gap
@@ -85,9 +93,11 @@ impl WakeGuard {
         self.empty_waits = 0;
     }
 
-    /// Waits that reported no notification and then found data waiting.
-    pub fn lost_wakeups(&self) -> u64 {
-        self.lost_wakeups
+    /// Waits that lasted their whole bound and then found data waiting: wake-ups that
+    /// iceoryx2 lost, or that the scheduler delayed past the bound (under CPU
+    /// contention the two look the same from here).
+    pub fn late_wakeups(&self) -> u64 {
+        self.late_wakeups
     }
 }
 
@@ -136,11 +146,11 @@ mod tests {
     }
 
     #[test]
-    fn data_after_a_wait_without_notification_is_counted_as_a_lost_wakeup() {
+    fn data_after_a_wait_that_ran_to_its_bound_is_counted_as_a_late_wakeup() {
         let mut g = WakeGuard::new(100 * MS);
         g.after_wait(0, 3, true);
         g.after_wait(MS, 0, false);
         g.after_wait(2 * MS, 5, false);
-        assert_eq!(g.lost_wakeups(), 1);
+        assert_eq!(g.late_wakeups(), 1);
     }
 }

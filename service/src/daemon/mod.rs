@@ -895,7 +895,7 @@ impl Daemon<'_> {
         // lose a wake-up (`pmtemp_shared::wake`); `None` while no such wait preceded.
         let mut wake = WakeGuard::new(MAX_WAIT_NS);
         let mut last_wait_notified: Option<bool> = None;
-        let mut lost_wakeups_logged = 0u64;
+        let mut late_wakeups_logged = 0u64;
 
         let result = loop {
             if self.signals.stopping() {
@@ -926,11 +926,11 @@ impl Daemon<'_> {
             let now = now_ns();
             if let Some(notified) = last_wait_notified.take() {
                 wake.after_wait(now, received, notified);
-                if wake.lost_wakeups() >= lost_wakeups_logged.max(1) * 2 {
-                    lost_wakeups_logged = wake.lost_wakeups();
+                if wake.late_wakeups() >= late_wakeups_logged.max(1) * 2 {
+                    late_wakeups_logged = wake.late_wakeups();
                     tracing::debug!(
-                        "{} sample wake-up(s) lost by iceoryx2 so far, caught by the wait's bound",
-                        lost_wakeups_logged
+                        "{} sample wait(s) ran to their bound and found samples (wake-ups lost or late)",
+                        late_wakeups_logged
                     );
                 }
             }

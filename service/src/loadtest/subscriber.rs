@@ -241,8 +241,7 @@ impl Source {
     }
 
     /// Event mode: blocks until an estimate is signalled (or `timeout`). Returns
-    /// whether the wait ended without a notification (on its timeout), as far as the
-    /// wake-up mechanism tells.
+    /// whether the wait lasted its whole timeout.
     fn wait_event(&mut self, timeout: Duration) -> Result<bool> {
         let started = now_ns();
         let timed_out = || now_ns().saturating_sub(started) >= timeout.as_nanos() as u64;
@@ -257,7 +256,9 @@ impl Source {
                 listener: Some(l), ..
             } => {
                 match l.timed_wait(|_| {}, timeout) {
-                    Ok(notifications) => notifications == 0 && timed_out(),
+                    // Not the count: a lost wake-up leaves its event bits set, so the
+                    // wait that ends on its timeout reports them (`pmtemp_shared::wake`).
+                    Ok(_) => timed_out(),
                     // A signal (SIGTERM ends the run): the caller checks its flag.
                     Err(ListenerWaitError::InterruptSignal) => false,
                     Err(e) => anyhow::bail!("waiting for estimate events failed: {e:?}"),
