@@ -164,28 +164,7 @@ fn round_channels(rec: &mut Recording, digits: usize) {
             .parse()
             .expect("a formatted number parses");
     };
-    for ch in [
-        &mut rec.t_s,
-        &mut rec.id_a,
-        &mut rec.iq_a,
-        &mut rec.vd_ref_v,
-        &mut rec.vq_ref_v,
-        &mut rec.omega_e_rad_s,
-    ] {
-        ch.iter_mut().for_each(round);
-    }
-    for ch in [
-        &mut rec.id_ref_a,
-        &mut rec.iq_ref_a,
-        &mut rec.theta_e_rad,
-        &mut rec.vdc_v,
-        &mut rec.t_magnet_c,
-        &mut rec.t_winding_c,
-        &mut rec.t_coolant_c,
-    ]
-    .into_iter()
-    .flatten()
-    {
+    for ch in rec.channels_mut() {
         ch.iter_mut().for_each(round);
     }
 }

@@ -457,32 +457,6 @@ pub fn drop_bad_value_rows(rec: &mut Recording) -> usize {
         let mut k = keep.iter();
         v.retain(|_| *k.next().unwrap_or(&true));
     };
-    for v in [
-        &mut rec.t_s,
-        &mut rec.id_a,
-        &mut rec.iq_a,
-        &mut rec.vd_ref_v,
-        &mut rec.vq_ref_v,
-        &mut rec.omega_e_rad_s,
-    ] {
-        retain(v);
-    }
-    for v in [
-        &mut rec.id_ref_a,
-        &mut rec.iq_ref_a,
-        &mut rec.theta_e_rad,
-        &mut rec.vdc_v,
-        &mut rec.t_magnet_c,
-        &mut rec.t_winding_c,
-        &mut rec.t_coolant_c,
-    ]
-    .into_iter()
-    .flatten()
-    {
-        retain(v);
-    }
-    for a in &mut rec.aux {
-        retain(&mut a.values);
-    }
+    rec.channels_mut().for_each(retain);
     dropped
 }

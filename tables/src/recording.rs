@@ -79,6 +79,34 @@ impl Recording {
             .map(|(_, v)| v.as_str())
     }
 
+    /// Every channel's values, standard and auxiliary, for edits that treat all alike
+    /// (dropping rows, rounding); absent optional channels are skipped.
+    pub fn channels_mut(&mut self) -> impl Iterator<Item = &mut Vec<f64>> {
+        [
+            &mut self.t_s,
+            &mut self.id_a,
+            &mut self.iq_a,
+            &mut self.vd_ref_v,
+            &mut self.vq_ref_v,
+            &mut self.omega_e_rad_s,
+        ]
+        .into_iter()
+        .chain(
+            [
+                &mut self.id_ref_a,
+                &mut self.iq_ref_a,
+                &mut self.theta_e_rad,
+                &mut self.vdc_v,
+                &mut self.t_magnet_c,
+                &mut self.t_winding_c,
+                &mut self.t_coolant_c,
+            ]
+            .into_iter()
+            .flatten(),
+        )
+        .chain(self.aux.iter_mut().map(|a| &mut a.values))
+    }
+
     /// Every channel, standard and auxiliary, by its column name. Optional channels
     /// that are absent are skipped.
     pub fn channels(&self) -> Vec<(&str, &[f64])> {
