@@ -183,7 +183,17 @@ impl ParquetReader {
     /// ends; `None` at the end.
     pub fn next_chunk(&mut self, min_rows: usize) -> Result<Option<Recording>, RecordingError> {
         while !self.done && self.builder.rows() < min_rows.max(1) {
-            match self.batches.next() {
+            // The parquet crate can panic on damaged pages (an index past a buffer in
+            // its byte-stream-split decoder, found by the mutation proptest): a bad file
+            // is a message naming it, not a crash.
+            let batches = &mut self.batches;
+            let next = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| batches.next()))
+                .unwrap_or_else(|_| {
+                    Some(Err(arrow_schema::ArrowError::ParquetError(
+                        "damaged data page (the decoder gave up)".into(),
+                    )))
+                });
+            match next {
                 None => self.done = true,
                 Some(Err(e)) => return Err(parquet_error(&self.plan.path, e)),
                 Some(Ok(batch)) => self.take_batch(&batch)?,
