@@ -84,8 +84,17 @@ impl ParquetReader {
         opts: &ReadOptions,
     ) -> Result<Self, RecordingError> {
         let file_len = input.len();
-        let builder =
-            ParquetRecordBatchReaderBuilder::try_new(input).map_err(|e| parquet_error(path, e))?;
+        // As in `next_chunk`: a footer the parquet crate's decoder panics on is a
+        // damaged file, not a crash.
+        let builder = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            ParquetRecordBatchReaderBuilder::try_new(input)
+        }))
+        .unwrap_or_else(|_| {
+            Err(parquet::errors::ParquetError::General(
+                "damaged footer (the decoder gave up)".into(),
+            ))
+        })
+        .map_err(|e| parquet_error(path, e))?;
         let claimed_rows = builder.metadata().file_metadata().num_rows();
         let metadata: Vec<(String, String)> = builder
             .metadata()
@@ -113,10 +122,15 @@ impl ParquetReader {
             }
         }
         let plan = Plan::resolve(path, &header, &metadata, opts, Mode::Read)?;
-        let batches = builder
-            .with_batch_size(ROW_GROUP_ROWS)
-            .build()
-            .map_err(|e| parquet_error(path, e))?;
+        let batches = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            builder.with_batch_size(ROW_GROUP_ROWS).build()
+        }))
+        .unwrap_or_else(|_| {
+            Err(parquet::errors::ParquetError::General(
+                "damaged column metadata (the decoder gave up)".into(),
+            ))
+        })
+        .map_err(|e| parquet_error(path, e))?;
         Ok(ParquetReader {
             builder: Builder::new(&plan),
             plan,
