@@ -103,11 +103,12 @@ fn several_drives_every_strategy_on_both_transports_lose_nothing() {
     );
     let runs = json["runs"].as_array().expect("runs");
     // every-k and interval have no socket counterpart (a socket wakes per datagram).
-    assert_eq!(runs.len(), 6, "4 strategies on iceoryx2, 2 on uds: {json}");
+    assert_eq!(runs.len(), 7, "5 strategies on iceoryx2, 2 on uds: {json}");
     let labels: Vec<&str> = runs.iter().filter_map(|r| r["label"].as_str()).collect();
     for l in [
         "iceoryx2 event 3 drives",
         "uds event 3 drives",
+        "iceoryx2 semaphore 3 drives",
         "iceoryx2 every-16 3 drives",
         "iceoryx2 interval-500us 3 drives",
         "iceoryx2 timer-250us 3 drives",
@@ -127,6 +128,11 @@ fn several_drives_every_strategy_on_both_transports_lose_nothing() {
             Some("every-k") => {
                 let samples = 3.0 * f(&run["producer"], "samples");
                 assert!(n <= samples / 16.0 + 3.0, "{n} notifications: {run}");
+            }
+            // One shared wake-up per period for all drives, not one per drive.
+            Some("semaphore") => {
+                let periods = f(&run["producer"], "samples");
+                assert!(n > 0.0 && n <= periods + 3.0, "{n} notifications: {run}");
             }
             _ => assert!(n > 0.0, "{run}"),
         }

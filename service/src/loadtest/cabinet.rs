@@ -13,12 +13,16 @@
 //!   | strategy | daemon `wait` | producer `--notify` | daemon wakes |
 //!   |---|---|---|---|
 //!   | `event` | `event` | `batch` (per sample while on time) | per sample and drive |
+//!   | `semaphore` | `semaphore` | `batch --event semaphore` | per period, all drives at once |
 //!   | `every-k` | `event` | `every --notify-every-samples K` | per K samples and drive |
 //!   | `interval` | `event` | `interval --notify-interval-us T` | at most per T and drive |
 //!   | `timer` | `timer, period_us = T` | `none` | per T, all drives at once |
 //!
 //!   Over uds (`--transport uds`) every datagram wakes a `ppoll`, so only `event` and
-//!   `timer` exist there (a socket has no notification to batch).
+//!   `timer` exist there (a socket has no notification to batch). `semaphore`: every
+//!   drive notifies the namespace's one semaphore wake-up service, so the producer sends
+//!   one notification per period after publishing every drive, and the daemon wakes
+//!   once for all of them (one futex instead of a datagram per drive).
 //! - one protection subscriber (`pmtemp loadtest --role cabinet-subscriber`): a cyclic
 //!   task (1 kHz by default) that each tick takes every estimate of every drive and
 //!   records the age of each drive's newest estimate (now − `sample_timestamp_ns`, the
@@ -65,7 +69,7 @@ pub const AGE_P99_LIMIT_US: f64 = 1000.0;
 ///   task reads estimates one timer period older than they need be.
 pub fn priorities(strategy: Strategy) -> [u8; 3] {
     match strategy {
-        Strategy::Event | Strategy::Timer => [1, 3, 2],
+        Strategy::Event | Strategy::Semaphore | Strategy::Timer => [1, 3, 2],
         Strategy::EveryK | Strategy::Interval => [2, 1, 3],
     }
 }
@@ -75,14 +79,16 @@ pub fn priorities(strategy: Strategy) -> [u8; 3] {
 #[serde(rename_all = "kebab-case")]
 pub enum Strategy {
     Event,
+    Semaphore,
     EveryK,
     Interval,
     Timer,
 }
 
 impl Strategy {
-    pub const ALL: [Strategy; 4] = [
+    pub const ALL: [Strategy; 5] = [
         Strategy::Event,
+        Strategy::Semaphore,
         Strategy::EveryK,
         Strategy::Interval,
         Strategy::Timer,
@@ -91,6 +97,7 @@ impl Strategy {
     pub fn name(self) -> &'static str {
         match self {
             Strategy::Event => "event",
+            Strategy::Semaphore => "semaphore",
             Strategy::EveryK => "every-k",
             Strategy::Interval => "interval",
             Strategy::Timer => "timer",
@@ -119,6 +126,7 @@ impl StrategyParams {
     pub fn label(&self, s: Strategy) -> String {
         match s {
             Strategy::Event => "event".into(),
+            Strategy::Semaphore => "semaphore".into(),
             Strategy::EveryK => format!("every-{}", self.every_samples),
             Strategy::Interval => format!("interval-{}us", self.interval_us),
             Strategy::Timer => format!("timer-{}us", self.timer_us),
@@ -229,6 +237,7 @@ fn strategy_toml(spec: &CabinetSpec, p: &StrategyParams) -> String {
             "wait = {{ strategy = \"timer\", period_us = {} }}",
             p.timer_us
         ),
+        Strategy::Semaphore => "wait = { strategy = \"semaphore\" }".into(),
         _ => "wait = { strategy = \"event\" }".into(),
     }
 }
@@ -263,6 +272,7 @@ fn producer_notify_args(spec: &CabinetSpec, p: &StrategyParams) -> Vec<String> {
     match (spec.transport, spec.strategy) {
         (Transport::Uds, _) | (_, Strategy::Timer) => vec![s("--notify"), s("none")],
         (_, Strategy::Event) => vec![s("--notify"), s("batch")],
+        (_, Strategy::Semaphore) => vec![s("--notify"), s("batch"), s("--event"), s("semaphore")],
         (_, Strategy::EveryK) => vec![
             s("--notify"),
             s("every"),

@@ -132,7 +132,7 @@ pub struct Args {
         default_value = "1,2,4,8,12,16,24,32,48,64"
     )]
     pub capacity_drives: Vec<u32>,
-    /// Multi-drive wake-up strategies (`--drives`, `--capacity`); default all four.
+    /// Multi-drive wake-up strategies (`--drives`, `--capacity`); default all five.
     #[arg(long, value_enum, value_delimiter = ',')]
     pub strategy: Vec<super::cabinet::Strategy>,
     /// `every-k`: the producer notifies once per this many samples per drive.

@@ -392,6 +392,36 @@ impl DriveOut {
     }
 }
 
+/// Notifies for every drive marked in `due` (and clears the marks). With `shared_wake`
+/// all drives notify one wake-up service (`--event semaphore`: the namespace's), so one
+/// notification wakes the daemon for all of them: one per period instead of one per
+/// drive, each of which would wake it again.
+fn notify_due(
+    outs: &mut [DriveOut],
+    due: &mut [bool],
+    shared_wake: bool,
+    summary: &mut ProducerSummary,
+    now: u64,
+) {
+    if shared_wake {
+        if due.iter().any(|&d| d) {
+            let (first, rest) = outs.split_first_mut().expect("at least one drive");
+            first.notify(summary, now);
+            for out in rest {
+                out.unnotified = 0;
+                out.last_notify_ns = now;
+            }
+        }
+    } else {
+        for (out, &d) in outs.iter_mut().zip(due.iter()) {
+            if d {
+                out.notify(summary, now);
+            }
+        }
+    }
+    due.fill(false);
+}
+
 /// Runs the publish loop until the source ends, the duration passes or `stop` is set.
 ///
 /// Several drives (`opts.drives`) are published by one loop: each period, one sample per
@@ -453,6 +483,8 @@ pub fn run(
     let mut first_t_s = None;
     let mut sequence: u64 = 0;
     let every_k = opts.notify_every_samples.max(1);
+    let shared_wake = opts.event == ipc::EventTrigger::Semaphore && outs.len() > 1;
+    let mut due = vec![false; outs.len()];
     let started = now_ns();
 
     loop {
@@ -480,11 +512,10 @@ pub fn run(
         // batching they ask for.)
         if opts.notify == NotifyMode::Batch {
             let will_wait = !pacer.is_due(offset_ns);
-            for out in &mut outs {
-                if out.unnotified > 0 && (out.unnotified >= BATCH_NOTIFY_MAX || will_wait) {
-                    out.notify(&mut summary, now_ns());
-                }
+            for (out, d) in outs.iter().zip(due.iter_mut()) {
+                *d = out.unnotified > 0 && (out.unnotified >= BATCH_NOTIFY_MAX || will_wait);
             }
+            notify_due(&mut outs, &mut due, shared_wake, &mut summary, now_ns());
         }
         pacer.wait(offset_ns, &stopped);
         if stopped() {
@@ -492,7 +523,7 @@ pub fn run(
             break;
         }
         let mut published_any = false;
-        for out in &mut outs {
+        for (out, due) in outs.iter_mut().zip(due.iter_mut()) {
             let sample = InverterSample {
                 drive_id: out.drive_id,
                 sequence,
@@ -529,7 +560,12 @@ pub fn run(
                             false
                         }
                     };
-                    if notify_now {
+                    // Each drive's own wake-up goes at once (a daemon above the
+                    // producer drains it while the next is published); one shared
+                    // wake-up waits until every drive of the period is published.
+                    if notify_now && shared_wake {
+                        *due = true;
+                    } else if notify_now {
                         out.notify(&mut summary, now);
                     }
                     if let Sent::Dropped = sent {
@@ -547,6 +583,7 @@ pub fn run(
                 }
             }
         }
+        notify_due(&mut outs, &mut due, shared_wake, &mut summary, now_ns());
         if published_any {
             summary.samples += 1;
             summary.last_sequence = Some(sequence);
@@ -565,11 +602,10 @@ pub fn run(
         }
     }
 
-    for out in &mut outs {
-        if out.unnotified > 0 && opts.notify != NotifyMode::None {
-            out.notify(&mut summary, now_ns());
-        }
+    for (out, d) in outs.iter().zip(due.iter_mut()) {
+        *d = out.unnotified > 0 && opts.notify != NotifyMode::None;
     }
+    notify_due(&mut outs, &mut due, shared_wake, &mut summary, now_ns());
     let stats = pacer.stats();
     summary.missed_deadlines = stats.missed;
     summary.max_late_us = stats.max_late_ns as f64 / 1e3;
