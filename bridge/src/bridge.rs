@@ -433,6 +433,7 @@ impl DriveLink {
             t_upper_c: decision.t_upper_c,
             flags,
             source_mono_ns,
+            raised_mono_ns: monotonic_now_ns(),
             raised_unix_ms: unix_ms_now(),
             replayed: false,
         }
@@ -440,6 +441,11 @@ impl DriveLink {
 
     fn raise(&mut self, ctx: &Ctx<'_>, alarm: AlarmMsg, now: Instant, stats: &mut BridgeStats) {
         stats.alarms_raised += 1;
+        if self.reach.matching.load(Ordering::SeqCst) {
+            self.send_alarm(ctx, &alarm, stats);
+        }
+        // Logged after the put: the log is a write to a file or the journal, which can
+        // block, and the alarm must not wait for it.
         tracing::info!(
             drive = self.id,
             seq = alarm.seq,
@@ -449,9 +455,6 @@ impl DriveLink {
             alarm.to,
             alarm.reason
         );
-        if self.reach.matching.load(Ordering::SeqCst) {
-            self.send_alarm(ctx, &alarm, stats);
-        }
         // Kept whether sent or not: the last ones before a loss may not have arrived.
         self.outbox.keep(now, alarm, self.network_seen);
     }
@@ -587,6 +590,7 @@ mod tests {
             t_upper_c: None,
             flags: 0,
             source_mono_ns: 0,
+            raised_mono_ns: 0,
             raised_unix_ms: 0,
             replayed: false,
         }

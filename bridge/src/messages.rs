@@ -86,6 +86,11 @@ pub struct AlarmMsg {
     /// e.g. no estimator): alarm latency = subscriber's `CLOCK_MONOTONIC` − this, on the
     /// cabinet's host.
     pub source_mono_ns: u64,
+    /// The bridge's `CLOCK_MONOTONIC` when it raised the alarm (0 from a bridge before
+    /// this field): `raised_mono_ns − source_mono_ns` is the part of the latency spent
+    /// before the bridge saw the estimate, the rest is the put and the network.
+    #[serde(default)]
+    pub raised_mono_ns: u64,
     pub raised_unix_ms: u64,
     /// Sent again after a network outage (deduplicate by `bridge_run`, `drive`, `seq`).
     pub replayed: bool,

@@ -72,6 +72,9 @@ struct State {
     alarms: u64,
     duplicates: u64,
     latencies_us: Vec<u64>,
+    /// Source -> raised by the bridge, and raised -> received here, per alarm with both.
+    seen_us: Vec<u64>,
+    sent_us: Vec<u64>,
 }
 
 impl State {
@@ -121,23 +124,41 @@ impl State {
                 self.alarms += 1;
                 // Meaningful only on the cabinet's host (its CLOCK_MONOTONIC); elsewhere
                 // the difference is arbitrary and shown as unknown when implausible.
+                let now = monotonic_now_ns();
+                let plausible = |ns: &u64| *ns < 3_600_000_000_000;
                 let latency = (m.source_mono_ns > 0 && !m.replayed)
-                    .then(|| monotonic_now_ns().checked_sub(m.source_mono_ns))
+                    .then(|| now.checked_sub(m.source_mono_ns))
                     .flatten()
-                    .filter(|ns| *ns < 3_600_000_000_000);
+                    .filter(plausible);
+                // Where the latency went: before the bridge saw the estimate (its poll
+                // wait), and from there through Zenoh to here.
+                let sent = (m.raised_mono_ns > 0 && !m.replayed)
+                    .then(|| now.checked_sub(m.raised_mono_ns))
+                    .flatten()
+                    .filter(plausible);
+                let seen = latency.zip(sent).map(|(l, s)| l.saturating_sub(s));
                 if let Some(ns) = latency {
                     self.latencies_us.push(ns / 1000);
                 }
+                if let (Some(seen), Some(sent)) = (seen, sent) {
+                    self.seen_us.push(seen / 1000);
+                    self.sent_us.push(sent / 1000);
+                }
+                let ms = |ns: Option<u64>| {
+                    ns.map_or("unknown".into(), |ns| format!("{:.3}", ns as f64 / 1e6))
+                };
                 let _ = writeln!(
                     out,
-                    "ALARM key={prefix} run={} seq={} kind={} from={} to={} replayed={} latency_ms={} reason={}",
+                    "ALARM key={prefix} run={} seq={} kind={} from={} to={} replayed={} latency_ms={} bridge_seen_ms={} zenoh_ms={} reason={}",
                     m.bridge_run,
                     m.seq,
                     m.kind,
                     m.from,
                     m.to,
                     m.replayed,
-                    latency.map_or("unknown".into(), |ns| format!("{:.3}", ns as f64 / 1e6)),
+                    ms(latency),
+                    ms(seen),
+                    ms(sent),
                     m.reason
                 );
             }
@@ -179,26 +200,39 @@ impl State {
 
     fn summary(&self) -> String {
         let missing: u64 = self.seen.values().map(Seen::missing).sum();
-        let mut l = self.latencies_us.clone();
-        l.sort_unstable();
-        let pct = |p: f64| -> String {
+        let sorted = |v: &[u64]| {
+            let mut v = v.to_vec();
+            v.sort_unstable();
+            v
+        };
+        let pct = |l: &[u64], p: f64| -> String {
             if l.is_empty() {
                 return "none".into();
             }
             let i = ((l.len() as f64 * p).ceil() as usize).clamp(1, l.len()) - 1;
             format!("{:.3}", l[i] as f64 / 1e3)
         };
+        let (l, seen, sent) = (
+            sorted(&self.latencies_us),
+            sorted(&self.seen_us),
+            sorted(&self.sent_us),
+        );
         format!(
             "SUMMARY drives={} alarms={} duplicates={} missing={} latency_n={} latency_p50_ms={} \
-             latency_p99_ms={} latency_max_ms={}",
+             latency_p99_ms={} latency_max_ms={} bridge_seen_p99_ms={} bridge_seen_max_ms={} \
+             zenoh_p99_ms={} zenoh_max_ms={}",
             self.rows.len(),
             self.alarms,
             self.duplicates,
             missing,
             l.len(),
-            pct(0.5),
-            pct(0.99),
-            pct(1.0)
+            pct(&l, 0.5),
+            pct(&l, 0.99),
+            pct(&l, 1.0),
+            pct(&seen, 0.99),
+            pct(&seen, 1.0),
+            pct(&sent, 0.99),
+            pct(&sent, 1.0)
         )
     }
 }
