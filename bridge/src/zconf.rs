@@ -43,6 +43,12 @@ pub fn session_config(
             "connect/retry",
             "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}".into(),
         )?;
+        // An express message takes a batch of its own, and Zenoh's default of 2 batches
+        // for the real-time queue made the third of a cabinet's simultaneous alarms (every
+        // drive goes stale at once) wait in `put` until the send thread had written the
+        // first two and been woken again: 6 ms on the test VM (issue 17, perf sched). 16
+        // is Zenoh's maximum; the batches are allocated only when used.
+        set("transport/link/tx/queue/size/real_time", "16".into())?;
     }
     Ok(c)
 }
