@@ -14,7 +14,8 @@
 //!
 //! Rows are split by `simd-csv` (SIMD search for the structural bytes, the splitter of
 //! the `xan` tool) and numbers parsed by `fast-float2`; the `csv` crate splits the header
-//! and the rare record that runs over a line break (see [`CsvReader`]). The bench
+//! and the rare record that runs over a line break (see [`CsvReader`]). A row of plain
+//! numbers is parsed in one pass over its bytes, any other row cell by cell. The bench
 //! (`cargo bench --workspace --bench recording`, group `csv_read`) keeps the hand-written
 //! reader this replaced as its baseline.
 
@@ -117,6 +118,8 @@ pub struct CsvReader<R: Read> {
     header_line: u64,
     record: csv::ByteRecord,
     row: Vec<f64>,
+    /// Scale factor of every column, in plan order (`--columns ...*FACTOR`).
+    factors: Vec<f64>,
     /// Columns that [`Checker::check_row`] would look at (required, or time), so that
     /// the others are not visited per row.
     checked: Vec<usize>,
@@ -279,6 +282,7 @@ impl<R: Read> CsvReader<R> {
             .collect();
         Ok(CsvReader {
             row: vec![0.0; plan.columns.len()],
+            factors: plan.columns.iter().map(|c| c.factor).collect(),
             checked,
             input_size: None,
             header_bytes,
@@ -371,6 +375,19 @@ impl<R: Read> CsvReader<R> {
                     } else if record.len() == 1 && slice.trim_ascii().is_empty() {
                         // A line of spaces is a blank line.
                         continue;
+                    } else if parse_plain_row(&self.factors, &mut self.row, slice) {
+                        match self.checker.check_row_columns(
+                            &self.plan,
+                            &self.checked,
+                            &self.row,
+                            || Location::Line(0),
+                        ) {
+                            Ok(()) => {
+                                self.builder.push_row(&self.row);
+                                (None, None)
+                            }
+                            Err(e) => (Some(e), None),
+                        }
                     } else {
                         let first = record.get(0).unwrap_or_default();
                         match parse_row(
@@ -524,6 +541,35 @@ impl<R: Read> CsvReader<R> {
         let line_no = o.first_line + before;
         self.accept(result, Some(line_no))
     }
+}
+
+/// The common row in one pass: every cell a number with nothing around it, as many
+/// cells as columns. Parsing straight through the record's bytes, with the separator
+/// checked after each number, skips the per-cell trimming and the cell boundaries the
+/// splitter found (about a tenth of a full-precision read). Anything else (spaces,
+/// quotes, empty cells, text, a wrong cell count) returns false, and [`parse_row`]
+/// reads the row with every rule and message; both parse numbers with the same
+/// `fast-float2` grammar, so a row reads the same either way.
+#[inline]
+fn parse_plain_row(factors: &[f64], row: &mut [f64], record: &[u8]) -> bool {
+    let mut rest = record;
+    let last = factors.len().wrapping_sub(1);
+    for (i, (dst, &factor)) in row.iter_mut().zip(factors).enumerate() {
+        let Ok((value, used)) = fast_float2::parse_partial::<f64, _>(rest) else {
+            return false;
+        };
+        *dst = value * factor;
+        let Some(after) = rest.get(used..) else {
+            return false;
+        };
+        rest = after;
+        match rest.split_first() {
+            Some((&b',', tail)) if i != last => rest = tail,
+            None if i == last => return true,
+            _ => return false,
+        }
+    }
+    false
 }
 
 /// Parses one record into `row` and checks it. Errors carry line 0: the caller knows

@@ -150,3 +150,59 @@ fn the_input_size_changes_nothing_read() {
     }
     assert_eq!(want.t_s.len(), 4994);
 }
+
+/// Cell texts of one value: as the writer writes it, and the spellings that take the
+/// general path (spaces, quotes) or stay on the one-pass path (other exponent forms).
+fn spellings(v: f64) -> [String; 4] {
+    let plain = if v.is_nan() {
+        "NaN".to_string()
+    } else {
+        format!("{v:?}")
+    };
+    [
+        plain.clone(),
+        format!("  {plain} "),
+        format!("\"{plain}\""),
+        format!("{v:e}"),
+    ]
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+
+    /// Plain rows are parsed in one pass over the record, the others cell by cell
+    /// (`parse_plain_row` and `parse_row`): every spelling of the same values reads
+    /// back bit for bit the same, and a row that fails reads as the same error.
+    #[test]
+    fn every_spelling_of_a_row_reads_the_same(
+        values in proptest::collection::vec(proptest::num::f64::ANY, 5),
+        spelling in proptest::collection::vec(0usize..4, 6),
+        bad_cell in proptest::option::of((0usize..6, proptest::sample::select(vec!["", "x", "1.5x", "0x10", "--1", "1e", "+"]))),
+    ) {
+        let mut plain = vec!["0.5".to_string()];
+        let mut mixed = vec!["0.5".to_string()];
+        for (k, &v) in values.iter().enumerate() {
+            let s = spellings(v);
+            plain.push(s[0].clone());
+            mixed.push(s[spelling[k + 1]].clone());
+        }
+        if let Some((cell, text)) = bad_cell {
+            plain[cell] = text.to_string();
+            mixed[cell] = format!(" {text}");
+        }
+        let read_row = |cells: &[String]| {
+            let text = format!("{HEADER}{}\n", cells.join(","));
+            read_csv(text.as_bytes(), Path::new("p.csv"), &ReadOptions::default())
+                .map(|r| [r.id_a[0], r.iq_a[0], r.vd_ref_v[0], r.vq_ref_v[0], r.omega_e_rad_s[0]].map(f64::to_bits))
+                .map_err(|e| e.to_string())
+        };
+        let (a, b) = (read_row(&plain), read_row(&mixed));
+        match (&a, &b) {
+            (Ok(x), Ok(y)) => proptest::prop_assert_eq!(x, y),
+            // The general path quotes the trimmed cell text, so the messages match
+            // except where the bad text itself was spelled differently.
+            (Err(x), Err(y)) => proptest::prop_assert_eq!(x.split('`').nth(1), y.split('`').nth(1)),
+            _ => proptest::prop_assert!(false, "{a:?} vs {b:?}"),
+        }
+    }
+}
