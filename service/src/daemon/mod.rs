@@ -132,6 +132,9 @@ enum EstimateOutput {
     Iceoryx2 {
         publisher: ipc::EstimatePublisher,
         events: ipc::EventNotifier,
+        /// After `events` (drop order); its listener count decides whether a
+        /// notification is sent at all.
+        event_service: iceoryx2::service::port_factory::event::PortFactory<Svc>,
         /// `wait = semaphore`: the drive's semaphore estimate events, notified after
         /// `events` ([`ipc::sem`]).
         sem_events: Option<ipc::sem::SemNotifier>,
@@ -223,6 +226,7 @@ impl DrivePorts {
                 let output = EstimateOutput::Iceoryx2 {
                     publisher: ipc::estimate_publisher(&estimates)?,
                     events: ipc::notifier(&estimate_events)?,
+                    event_service: estimate_events,
                     sem_events,
                     observer: ipc::estimate_publisher(&observers)?,
                     service: estimates,
@@ -230,7 +234,6 @@ impl DrivePorts {
                 observer_estimates = Some(observers);
                 services.push(Box::new(samples));
                 services.push(Box::new(sample_events));
-                services.push(Box::new(estimate_events));
                 (input, output)
             }
             Transport::Uds => {
@@ -341,10 +344,19 @@ impl DrivePorts {
     /// Wakes event-driven iceoryx2 clients (uds subscribers wake on their socket).
     fn notify_estimates(&self) {
         if let EstimateOutput::Iceoryx2 {
-            events, sem_events, ..
+            events,
+            event_service,
+            sem_events,
+            ..
         } = &self.output
         {
-            let _ = events.notify();
+            // Cyclic clients (and the timer and batch layouts' subscribers) attach no
+            // listener: then a notification is work for nobody. A listener attached
+            // between this load and the next batch misses at most this one; clients
+            // look for samples after attaching, before they wait.
+            if event_service.dynamic_config().number_of_listeners() > 0 {
+                let _ = events.notify();
+            }
             if let Some(n) = sem_events {
                 let _ = n.notify();
             }
