@@ -57,6 +57,19 @@ fn parquet_error(path: &Path, e: impl std::fmt::Display) -> RecordingError {
     )
 }
 
+/// Runs one step of the parquet crate's decoder. It panics on some damaged files (found
+/// by the mutation proptests, e.g. in its byte-stream-split decoder): such a file is
+/// then an error naming `what` was damaged, not a crash.
+fn decoder_guarded<T, E: std::fmt::Display>(
+    what: &str,
+    step: impl FnOnce() -> Result<T, E>,
+) -> Result<T, String> {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(step)) {
+        Ok(result) => result.map_err(|e| e.to_string()),
+        Err(_) => Err(format!("{what} (the decoder gave up)")),
+    }
+}
+
 /// Reads a Parquet recording batch by batch.
 pub struct ParquetReader {
     plan: Plan,
@@ -84,15 +97,8 @@ impl ParquetReader {
         opts: &ReadOptions,
     ) -> Result<Self, RecordingError> {
         let file_len = input.len();
-        // As in `next_chunk`: a footer the parquet crate's decoder panics on is a
-        // damaged file, not a crash.
-        let builder = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let builder = decoder_guarded("damaged footer", || {
             ParquetRecordBatchReaderBuilder::try_new(input)
-        }))
-        .unwrap_or_else(|_| {
-            Err(parquet::errors::ParquetError::General(
-                "damaged footer (the decoder gave up)".into(),
-            ))
         })
         .map_err(|e| parquet_error(path, e))?;
         let claimed_rows = builder.metadata().file_metadata().num_rows();
@@ -122,13 +128,8 @@ impl ParquetReader {
             }
         }
         let plan = Plan::resolve(path, &header, &metadata, opts, Mode::Read)?;
-        let batches = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let batches = decoder_guarded("damaged column metadata", || {
             builder.with_batch_size(ROW_GROUP_ROWS).build()
-        }))
-        .unwrap_or_else(|_| {
-            Err(parquet::errors::ParquetError::General(
-                "damaged column metadata (the decoder gave up)".into(),
-            ))
         })
         .map_err(|e| parquet_error(path, e))?;
         Ok(ParquetReader {
@@ -197,20 +198,11 @@ impl ParquetReader {
     /// ends; `None` at the end.
     pub fn next_chunk(&mut self, min_rows: usize) -> Result<Option<Recording>, RecordingError> {
         while !self.done && self.builder.rows() < min_rows.max(1) {
-            // The parquet crate can panic on damaged pages (an index past a buffer in
-            // its byte-stream-split decoder, found by the mutation proptest): a bad file
-            // is a message naming it, not a crash.
             let batches = &mut self.batches;
-            let next = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| batches.next()))
-                .unwrap_or_else(|_| {
-                    Some(Err(arrow_schema::ArrowError::ParquetError(
-                        "damaged data page (the decoder gave up)".into(),
-                    )))
-                });
-            match next {
-                None => self.done = true,
-                Some(Err(e)) => return Err(parquet_error(&self.plan.path, e)),
-                Some(Ok(batch)) => self.take_batch(&batch)?,
+            match decoder_guarded("damaged data page", || batches.next().transpose()) {
+                Ok(None) => self.done = true,
+                Err(e) => return Err(parquet_error(&self.plan.path, e)),
+                Ok(Some(batch)) => self.take_batch(&batch)?,
             }
         }
         if self.done && self.builder.rows() == 0 {
