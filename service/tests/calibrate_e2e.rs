@@ -50,6 +50,7 @@ fn simulate_calibrate_estimate_meets_the_target() {
     let inputs: Vec<(&str, &Recording)> = names.iter().copied().zip(recs.iter()).collect();
     let cal = calibration::calibrate_recordings(&motor(), &inputs, &mut NoProgress).unwrap();
     drop(recs);
+    println!("stage 1 flux curvature: {:?}", cal.flux.curvature);
 
     // `validate-wide` adds 1200, 2400 and 3600 min⁻¹ to the speeds of the other two.
     let validations: Vec<(&str, Recording)> =

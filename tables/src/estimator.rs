@@ -1084,9 +1084,22 @@ impl Estimator {
             let mut t_k =
                 p.t0_c + (numerator_without_dvq - look.dvq_v - extension_v) * inv_denominator;
             if has_extension && self.extension.has_temperature_terms() {
-                // One explicit step: the terms at the estimate with the other terms.
+                // One explicit step: the terms at the estimate with the other terms,
+                // on their tangent about the low-pass (see `temperature_v_about`).
                 let deviation_k = t_k - self.calibration_temps_c[k];
-                t_k -= extension.temperature_v(k, omega, deviation_k) * inv_denominator;
+                let about_k = if st.filter_ready && st.filtered_c.is_finite() {
+                    st.filtered_c - self.calibration_temps_c[k]
+                } else {
+                    deviation_k
+                };
+                let calibration_offset_k = self.calibration_temps_c[k] - p.t0_c;
+                t_k -= extension.temperature_v_about(
+                    k,
+                    omega,
+                    deviation_k,
+                    about_k,
+                    calibration_offset_k,
+                ) * inv_denominator;
             }
             out.t_magnet_per_table_c[k] = t_k;
         }

@@ -79,6 +79,11 @@ pub enum Multiplier {
     OmegaTemperatureDeviation,
     /// ωe·δT²: curvature of the flux against temperature (a second-order β).
     OmegaTemperatureDeviationSq,
+    /// ωe·((T̂_k − T0)² − (T_cal,k − T0)²): the second-order term of eq. (2) about the
+    /// parameter set's T0, minus what table k absorbed at its calibration temperature.
+    /// Unlike `...Sq` about each T_cal,k it needs one coefficient (Φn·β2) for every
+    /// table; `pmtemp calibrate` stores it when stage 1's data are curved.
+    OmegaFluxCurvature,
 }
 
 /// Operating point at which a [`Multiplier`] is evaluated.
@@ -94,10 +99,12 @@ pub struct MultiplierInputs {
     /// The table's estimate before temperature terms minus its calibration
     /// temperature, K.
     pub temperature_deviation_k: f64,
+    /// The table's calibration temperature minus the parameter set's T0, K.
+    pub calibration_offset_k: f64,
 }
 
 impl Multiplier {
-    pub const ALL: [Multiplier; 12] = [
+    pub const ALL: [Multiplier; 13] = [
         Multiplier::One,
         Multiplier::Iq,
         Multiplier::OmegaE,
@@ -110,6 +117,7 @@ impl Multiplier {
         Multiplier::DeadTimeDvq,
         Multiplier::OmegaTemperatureDeviation,
         Multiplier::OmegaTemperatureDeviationSq,
+        Multiplier::OmegaFluxCurvature,
     ];
 
     /// Short label for names and reports (`iq`, `omega_e`, `dvq`, ...).
@@ -127,6 +135,7 @@ impl Multiplier {
             Multiplier::DeadTimeDvq => "dvq_dead_time",
             Multiplier::OmegaTemperatureDeviation => "omega_e*dT",
             Multiplier::OmegaTemperatureDeviationSq => "omega_e*dT^2",
+            Multiplier::OmegaFluxCurvature => "omega_e*((T-T0)^2-(T_cal-T0)^2)",
         }
     }
 
@@ -140,7 +149,7 @@ impl Multiplier {
             Multiplier::SinCurrentAngle | Multiplier::CosCurrentAngle => "",
             Multiplier::TableDvq | Multiplier::DeadTimeDvq => "V",
             Multiplier::OmegaTemperatureDeviation => "K·rad/s",
-            Multiplier::OmegaTemperatureDeviationSq => "K²·rad/s",
+            Multiplier::OmegaTemperatureDeviationSq | Multiplier::OmegaFluxCurvature => "K²·rad/s",
         }
     }
 
@@ -152,6 +161,7 @@ impl Multiplier {
                 | Multiplier::DeadTimeDvq
                 | Multiplier::OmegaTemperatureDeviation
                 | Multiplier::OmegaTemperatureDeviationSq
+                | Multiplier::OmegaFluxCurvature
         )
     }
 
@@ -159,7 +169,9 @@ impl Multiplier {
     pub fn on_temperature(self) -> bool {
         matches!(
             self,
-            Multiplier::OmegaTemperatureDeviation | Multiplier::OmegaTemperatureDeviationSq
+            Multiplier::OmegaTemperatureDeviation
+                | Multiplier::OmegaTemperatureDeviationSq
+                | Multiplier::OmegaFluxCurvature
         )
     }
 
@@ -181,8 +193,19 @@ impl Multiplier {
             Multiplier::OmegaTemperatureDeviationSq => {
                 x.omega_e_rad_s * x.temperature_deviation_k * x.temperature_deviation_k
             }
+            Multiplier::OmegaFluxCurvature => {
+                flux_curvature_factor_k2(x.temperature_deviation_k, x.calibration_offset_k)
+                    * x.omega_e_rad_s
+            }
         }
     }
+}
+
+/// (T − T0)² − (T_cal − T0)² written in δT = T − T_cal and T_cal − T0 (no cancellation
+/// of two large squares).
+#[inline]
+fn flux_curvature_factor_k2(deviation_k: f64, calibration_offset_k: f64) -> f64 {
+    deviation_k * (deviation_k + 2.0 * calibration_offset_k)
 }
 
 fn ratio(a: f64, b: f64) -> f64 {
@@ -494,6 +517,8 @@ pub struct ExtensionDvq {
     pub temperature_gain: [f64; MAX_TABLES],
     /// Gain on ωe·δT².
     pub temperature_sq_gain: [f64; MAX_TABLES],
+    /// Gain on ωe·((T̂ − T0)² − (T_cal − T0)²).
+    pub flux_curvature_gain: [f64; MAX_TABLES],
 }
 
 impl ExtensionDvq {
@@ -509,13 +534,45 @@ impl ExtensionDvq {
 
     /// ΔVq of the temperature terms for table `k` at speed ωe, where the table's
     /// estimate with the other terms lies `deviation_k` from its calibration
-    /// temperature.
+    /// temperature, which lies `calibration_offset_k` above the parameter set's T0.
     #[inline]
-    pub fn temperature_v(&self, k: usize, omega_e_rad_s: f64, deviation_k: f64) -> f64 {
+    pub fn temperature_v(
+        &self,
+        k: usize,
+        omega_e_rad_s: f64,
+        deviation_k: f64,
+        calibration_offset_k: f64,
+    ) -> f64 {
         let k = k % MAX_TABLES;
         omega_e_rad_s
-            * deviation_k
-            * (self.temperature_gain[k] + self.temperature_sq_gain[k] * deviation_k)
+            * (deviation_k * (self.temperature_gain[k] + self.temperature_sq_gain[k] * deviation_k)
+                + self.flux_curvature_gain[k]
+                    * flux_curvature_factor_k2(deviation_k, calibration_offset_k))
+    }
+
+    /// [`Self::temperature_v`] on its tangent at `about_k`, a smoothed deviation.
+    ///
+    /// One raw sample carries the 6·fe dead-time ripple, tens of kelvin at low speed;
+    /// a square of it has a mean of the ripple's variance, which no later filter
+    /// removes (a kelvin at 1200 min⁻¹ with the flux bend of calibration). Linear in the
+    /// sample's own deviation, the terms average like the estimate does; the tangent's
+    /// error, `gain_sq·(δT − about)²`, is that of the smoothed value's lag only.
+    #[inline]
+    pub fn temperature_v_about(
+        &self,
+        k: usize,
+        omega_e_rad_s: f64,
+        deviation_k: f64,
+        about_k: f64,
+        calibration_offset_k: f64,
+    ) -> f64 {
+        let k = k % MAX_TABLES;
+        let at = self.temperature_v(k, omega_e_rad_s, about_k, calibration_offset_k);
+        let slope_v_per_k = omega_e_rad_s
+            * (self.temperature_gain[k]
+                + 2.0 * self.temperature_sq_gain[k] * about_k
+                + 2.0 * self.flux_curvature_gain[k] * (about_k + calibration_offset_k));
+        at + slope_v_per_k * (deviation_k - about_k)
     }
 }
 
@@ -642,6 +699,7 @@ impl ResolvedExtension {
                     Multiplier::DeadTimeDvq => out.dead_time_gain[k] += gain,
                     Multiplier::OmegaTemperatureDeviation => out.temperature_gain[k] += gain,
                     Multiplier::OmegaTemperatureDeviationSq => out.temperature_sq_gain[k] += gain,
+                    Multiplier::OmegaFluxCurvature => out.flux_curvature_gain[k] += gain,
                     _ => out.common_v[k] += gain * m,
                 }
             }
@@ -703,7 +761,7 @@ mod tests {
             let total = e.for_table(k, 5.0, 4.0);
             assert!((total - (common - 0.2 * 5.0 + 0.1 * 4.0)).abs() < 1e-12);
         }
-        assert_eq!(e.temperature_v(0, 1000.0, 5.0), 0.0);
+        assert_eq!(e.temperature_v(0, 1000.0, 5.0, 10.0), 0.0);
         let t = ModelExtension {
             terms: vec![
                 term(None, &[], Multiplier::OmegaTemperatureDeviation, 1e-5),
@@ -715,7 +773,24 @@ mod tests {
         let et = rt.evaluate(&s, 1000.0, -20.0, 100.0).unwrap();
         assert_eq!(et.for_table(1, 5.0, 4.0), 0.0);
         let expected = 1000.0 * (1e-5 * 30.0 - 1e-7 * 900.0);
-        assert!((et.temperature_v(1, 1000.0, 30.0) - expected).abs() < 1e-12);
+        assert!((et.temperature_v(1, 1000.0, 30.0, 50.0) - expected).abs() < 1e-12);
+        // The eq. (2) curvature about T0 = 20 °C for a table at 70 °C read at 100 °C.
+        let c = ModelExtension {
+            terms: vec![term(None, &[], Multiplier::OmegaFluxCurvature, -7e-8)],
+        };
+        let ec = ResolvedExtension::resolve(&c, &[], 2)
+            .unwrap()
+            .evaluate(&s, 1000.0, -20.0, 100.0)
+            .unwrap();
+        let expected = 1000.0 * -7e-8 * (80.0f64.powi(2) - 50.0f64.powi(2));
+        assert!((ec.temperature_v(1, 1000.0, 30.0, 50.0) - expected).abs() < 1e-9);
+        // The tangent is exact at its point and linear about it.
+        let at = ec.temperature_v_about(1, 1000.0, 30.0, 30.0, 50.0);
+        assert!((at - expected).abs() < 1e-9);
+        let mean = 0.5
+            * (ec.temperature_v_about(1, 1000.0, 10.0, 30.0, 50.0)
+                + ec.temperature_v_about(1, 1000.0, 50.0, 30.0, 50.0));
+        assert!((mean - expected).abs() < 1e-9);
         // A missing channel: no value.
         s.valid_mask &= !channel::aux(1);
         assert!(r.evaluate(&s, 1000.0, -20.0, 100.0).is_none());

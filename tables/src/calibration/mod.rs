@@ -45,6 +45,7 @@ pub mod segments;
 pub mod stages;
 pub mod voltage_tables;
 
+use crate::extension::ModelExtension;
 use crate::model::{CalibratedModel, CreationInfo, ModelError, ParameterSigma};
 use crate::params::{CurrentRegion, MotorParameters, OperatingCondition, ParameterSets};
 use crate::recording::{Recording, names};
@@ -448,13 +449,17 @@ pub fn calibrate(
                 omega_e_rad_s: p.omega_e_rad_s,
                 id_a: p.id_a,
                 iq_a: p.iq_a,
+                // With a bend in Φ(T) the table holds ΔVq at its own temperature; the
+                // extension adds the bend's change from there.
                 dvq_v: reference.dvq_for_temperature_v(
                     p.vq_ref_v,
                     p.omega_e_rad_s,
                     p.id_a,
                     p.iq_a,
                     p.t_magnet_c,
-                ),
+                ) - flux.curvature.map_or(0.0, |c| {
+                    c.flux_change_wb(p.t_magnet_c, temperature_c, reference.t0_c) * p.omega_e_rad_s
+                }),
                 volts_per_kelvin: reference.flux_wb * reference.beta_per_k * p.omega_e_rad_s,
             });
             point_use[i].table = Some(k);
@@ -511,7 +516,12 @@ pub fn calibrate(
         ),
         parameter_sigma_pct: [[ParameterSigma::ZERO; 2]; 4],
         tables: tables.iter().map(|t| t.table.clone()).collect(),
-        extension: Default::default(),
+        extension: ModelExtension {
+            terms: flux
+                .curvature
+                .map(|c| c.extension_terms())
+                .unwrap_or_default(),
+        },
         channel_references,
         thermal: None,
     };
@@ -543,6 +553,8 @@ impl Calibration {
             Variant::TwoTables => {}
             Variant::OneTable => m.tables.truncate(1),
             Variant::Design => {
+                // Design parameters know nothing the calibration measured.
+                m.extension = ModelExtension::default();
                 m.parameters = ParameterSets::uniform(
                     self.design,
                     self.zero_current_tolerance_a,
@@ -551,6 +563,8 @@ impl Calibration {
                 m.tables = vec![VoltageErrorTable::zero(self.table_temperatures_c[0])];
             }
             Variant::Fitted => {
+                // The paper's section 4 model as it is, for comparison.
+                m.extension = ModelExtension::default();
                 m.parameters = self.fitted_sets.clone();
                 m.tables = vec![self.stage_constant_table()?];
             }

@@ -11,6 +11,7 @@
 use super::lsq::{self, BoundState, LmOptions, LsqError};
 use super::options::{BoundedValue, Bounds};
 use super::points::{PointClass, SteadyPoint};
+use crate::extension::{ExtensionTerm, Multiplier};
 use crate::params::CurrentRegion;
 use nalgebra::{DMatrix, DVector};
 
@@ -91,6 +92,116 @@ pub struct FluxFit {
     pub rms_wb: f64,
     /// The same expressed as temperature (residual / (Φn β)), kelvin.
     pub rms_k: f64,
+    /// The flux's second order in temperature, when the data show one.
+    pub curvature: Option<FluxCurvature>,
+}
+
+/// A second-order term of Φ(T) that stage 1's data show beyond their scatter.
+///
+/// Eq. (2) is a straight line; a real magnet's remanence bends (NdFeB's β2 is of order
+/// −1e-6 /K²). A table absorbs the flux at its own calibration temperature, so the
+/// bend costs nothing there and grows quadratically away from it: at 106 °C with tables
+/// at 30 and 70 °C a β2 of −1e-6 /K² reads +2.5 K. The quadratic
+/// `flux = q0 + q1 ΔT + q2 ΔT²` is kept as the difference `D(T)` from the stored line
+/// Φn (1 + β ΔT), which the estimator adds as the model extension `flux_curvature`:
+/// `ωe·(D(T̂) − D(T_cal))`, zero at each table's temperature.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct FluxCurvature {
+    /// q1 − Φn β: the first-order part of D, Wb/K.
+    pub slope_wb_per_k: f64,
+    /// q2: the second-order part of D, Wb/K².
+    pub curvature_wb_per_k2: f64,
+    /// q2 / Φn, for comparison with a data sheet, 1/K².
+    pub beta2_per_k2: f64,
+    /// F statistic of the quadratic against the straight line (1 and n − 3 degrees of
+    /// freedom).
+    pub f_statistic: f64,
+    /// Largest departure of the quadratic from its chord over the data's temperature
+    /// span, kelvin: how much the bend matters where it was measured.
+    pub departure_k: f64,
+}
+
+/// Effect name of the terms [`FluxCurvature::extension_terms`] writes.
+pub const FLUX_CURVATURE_EFFECT: &str = "flux_curvature";
+
+impl FluxCurvature {
+    /// D(T) − D(T_cal), Wb: the flux at `t_c` that a table calibrated at `t_cal_c`
+    /// lacks (T0 = `t0_c`).
+    pub fn flux_change_wb(&self, t_c: f64, t_cal_c: f64, t0_c: f64) -> f64 {
+        let deviation_k = t_c - t_cal_c;
+        self.slope_wb_per_k * deviation_k
+            + self.curvature_wb_per_k2 * deviation_k * (deviation_k + 2.0 * (t_cal_c - t0_c))
+    }
+
+    /// The bend as model extension terms: ωe·(D(T̂) − D(T_cal)).
+    pub fn extension_terms(&self) -> Vec<ExtensionTerm> {
+        [
+            (Multiplier::OmegaTemperatureDeviation, self.slope_wb_per_k),
+            (Multiplier::OmegaFluxCurvature, self.curvature_wb_per_k2),
+        ]
+        .into_iter()
+        .map(|(multiplier, coefficient)| ExtensionTerm {
+            effect: FLUX_CURVATURE_EFFECT.into(),
+            channel: None,
+            reference: Vec::new(),
+            multiplier,
+            coefficient,
+        })
+        .collect()
+    }
+}
+
+/// A bend is accepted at F above the 0.1 % point of F(1, ∞) (χ²₁): a linear motor's
+/// data pass it once in a thousand calibrations.
+const CURVATURE_F_CRITICAL: f64 = 10.83;
+/// A bend that moves eq. (3) by less than this over the measured span is not worth a
+/// model term, however significant (noise-free simulated data make everything
+/// significant), kelvin.
+const MIN_CURVATURE_DEPARTURE_K: f64 = 0.1;
+/// The F test needs residual degrees of freedom to judge the scatter.
+const MIN_CURVATURE_POINTS: usize = 8;
+
+/// The quadratic of stage 1 against the line `flux_wb (1 + beta_per_k ΔT)` (`None`
+/// when the data do not justify it).
+fn fit_curvature(flux: &[f64], dt: &[f64], flux_wb: f64, beta_per_k: f64) -> Option<FluxCurvature> {
+    let n = flux.len();
+    if n < MIN_CURVATURE_POINTS {
+        return None;
+    }
+    let dt_min = dt.iter().copied().fold(f64::INFINITY, f64::min);
+    let dt_max = dt.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    // Centred and scaled so that the normal equations are well conditioned.
+    let centre_k = 0.5 * (dt_min + dt_max);
+    let half_span_k = 0.5 * (dt_max - dt_min);
+    if half_span_k <= 0.0 {
+        return None;
+    }
+    let u: Vec<f64> = dt.iter().map(|d| (d - centre_k) / half_span_k).collect();
+    let b = DVector::from_column_slice(flux);
+    let rss = |columns: usize| -> Option<(DVector<f64>, f64)> {
+        let a = DMatrix::from_fn(n, columns, |i, j| u[i].powi(j as i32));
+        let x = a.clone().svd(true, true).solve(&b, 1e-14).ok()?;
+        let r = &a * &x - &b;
+        Some((x, r.norm_squared()))
+    };
+    let (_, rss_line) = rss(2)?;
+    let (x, rss_quad) = rss(3)?;
+    let f_statistic = (rss_line - rss_quad) / (rss_quad / (n - 3) as f64);
+    // Back from u to ΔT: q0 + q1 ΔT + q2 ΔT² with ΔT = centre + half_span·u.
+    let q2 = x[2] / (half_span_k * half_span_k);
+    let q1 = x[1] / half_span_k - 2.0 * q2 * centre_k;
+    // The quadratic's largest departure from its own chord over the span, at its
+    // middle: q2·half_span².
+    let departure_k = (q2 * half_span_k * half_span_k / (flux_wb * beta_per_k)).abs();
+    let significant = f_statistic.is_nan() || f_statistic > CURVATURE_F_CRITICAL;
+    (significant && departure_k >= MIN_CURVATURE_DEPARTURE_K && q1.is_finite() && q2.is_finite())
+        .then_some(FluxCurvature {
+            slope_wb_per_k: q1 - flux_wb * beta_per_k,
+            curvature_wb_per_k2: q2,
+            beta2_per_k2: q2 / flux_wb,
+            f_statistic,
+            departure_k,
+        })
 }
 
 /// Stage 1: Φn and β by least squares of `vq*/ωe` against magnet temperature.
@@ -167,6 +278,7 @@ pub fn fit_flux(
     )
     .map_err(|source| unsolvable_flux(points.len(), source))?;
     let rms_wb = (sol.cost / flux.len() as f64).sqrt();
+    let curvature = fit_curvature(&flux, &dt, sol.x[0], sol.x[1]);
     Ok(FluxFit {
         flux_wb: sol.x[0],
         beta_per_k: sol.x[1],
@@ -177,6 +289,7 @@ pub fn fit_flux(
         t_max_c,
         rms_wb,
         rms_k: rms_wb / (sol.x[0] * sol.x[1]).abs(),
+        curvature,
     })
 }
 

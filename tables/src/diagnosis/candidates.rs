@@ -439,7 +439,8 @@ pub fn plausibility(spec: &CandidateSpec, terms: &[ExtensionTerm], cx: &Context)
                 ),
                 Multiplier::SinCurrentAngle
                 | Multiplier::CosCurrentAngle
-                | Multiplier::OmegaTemperatureDeviationSq => {
+                | Multiplier::OmegaTemperatureDeviationSq
+                | Multiplier::OmegaFluxCurvature => {
                     (m.label().to_string(), String::new(), None)
                 }
             };

@@ -178,6 +178,8 @@ pub struct SegmentPoint {
     /// That table's estimate before temperature terms minus its calibration
     /// temperature, K.
     pub temperature_deviation_k: f64,
+    /// That table's calibration temperature minus the parameter set's T0, K.
+    pub calibration_offset_k: f64,
     /// Values of [`Diagnosis::channels`], in that order.
     pub channels: Vec<f64>,
     /// Residual with the winner fitted without this segment's block (NaN without a
@@ -195,6 +197,7 @@ impl SegmentPoint {
             table_dvq_v: self.table_dvq_v,
             dead_time_dvq_v: self.dead_time_dvq_v,
             temperature_deviation_k: self.temperature_deviation_k,
+            calibration_offset_k: self.calibration_offset_k,
         }
     }
 }
@@ -423,6 +426,7 @@ struct Evaluation {
     table_dvq_v: f64,
     dead_time_dvq_v: f64,
     temperature_deviation_k: f64,
+    calibration_offset_k: f64,
 }
 
 /// Why a segment was not used.
@@ -542,6 +546,7 @@ fn evaluate_segment(
         table_dvq_v,
         dead_time_dvq_v: dead_time_dvq_v(t, id_a, iq_a, table_dvq_v),
         temperature_deviation_k: before_temperature_terms_c - t.calibration_temp_c,
+        calibration_offset_k: t.calibration_temp_c - p.t0_c,
     })
 }
 
@@ -1003,6 +1008,7 @@ pub fn diagnose(
                         table_dvq_v: ev.table_dvq_v,
                         dead_time_dvq_v: ev.dead_time_dvq_v,
                         temperature_deviation_k: ev.temperature_deviation_k,
+                        calibration_offset_k: ev.calibration_offset_k,
                         channels: channel_names
                             .iter()
                             .map(|n| report.channel_index(n).map_or(f64::NAN, |i| seg.means[i]))
