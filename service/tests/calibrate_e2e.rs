@@ -118,3 +118,59 @@ fn simulate_calibrate_estimate_meets_the_target() {
         );
     }
 }
+
+/// Stage 1 keeps the flux's second order in temperature only where the back-EMF data
+/// show one: the default plant's β2 = −1e-6 /K² and the second motor's −1.5e-6 /K² are
+/// found from the data, and the same plant without the bend gets no term.
+#[test]
+#[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
+fn stage_1_keeps_a_flux_bend_only_where_the_data_show_one() {
+    let calibrate = |prefix: &str, motor: &calibration::options::MotorFile, bend: f64| {
+        let names = [
+            "backemf",
+            "staircase-30",
+            "staircase-70",
+            "grid-30",
+            "grid-70",
+        ]
+        .map(|n| format!("{prefix}{n}"));
+        let recs: Vec<Recording> = names
+            .iter()
+            .map(|n| {
+                let mut s = Scenario::builtin(n).unwrap();
+                s.effects.flux_second_order = bend;
+                pmtemp_sim::simulate(&s).unwrap()
+            })
+            .collect();
+        let inputs: Vec<(&str, &Recording)> =
+            names.iter().map(String::as_str).zip(recs.iter()).collect();
+        calibration::calibrate_recordings(motor, &inputs, &mut NoProgress).unwrap()
+    };
+    let second_motor: calibration::options::MotorFile = toml::from_str(
+        &std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../sim/motors/second-motor.toml"),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    for (prefix, motor, beta2_per_k2) in [
+        ("", motor(), -1.0e-6),
+        ("second-motor-", second_motor.clone(), -1.5e-6),
+    ] {
+        let cal = calibrate(prefix, &motor, 1.0);
+        let bend = cal.flux.curvature.expect("the plant's flux is curved");
+        println!("{prefix}backemf: {bend:?}");
+        assert!(
+            (bend.beta2_per_k2 / beta2_per_k2 - 1.0).abs() < 0.2,
+            "{prefix}: β2 {:.3e} /K², plant {beta2_per_k2:e}",
+            bend.beta2_per_k2
+        );
+        assert_eq!(
+            cal.model.extension.effects(),
+            vec![calibration::stages::FLUX_CURVATURE_EFFECT]
+        );
+        let cal = calibrate(prefix, &motor, 0.0);
+        assert_eq!(cal.flux.curvature, None, "{prefix}: a straight flux");
+        assert!(cal.model.extension.is_empty());
+    }
+}
