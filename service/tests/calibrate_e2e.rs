@@ -51,6 +51,7 @@ fn simulate_calibrate_estimate_meets_the_target() {
     let cal = calibration::calibrate_recordings(&motor(), &inputs, &mut NoProgress).unwrap();
     drop(recs);
     println!("stage 1 flux curvature: {:?}", cal.flux.curvature);
+    println!("magnet heating rate: {:?}", cal.model.heating_rate);
 
     // `validate-wide` adds 1200, 2400 and 3600 min⁻¹ to the speeds of the other two.
     let validations: Vec<(&str, Recording)> =

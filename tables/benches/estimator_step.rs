@@ -61,6 +61,7 @@ fn model() -> CalibratedModel {
         extension: Default::default(),
         channel_references: Vec::new(),
         thermal: None,
+        heating_rate: None,
     }
 }
 

@@ -100,7 +100,7 @@
 //! * `sequence` and `publish_timestamp_ns` are left 0 for the daemon to set.
 
 use crate::extension::{ExtensionDvq, ExtensionError, ResolvedExtension, dead_time_dvq_v};
-use crate::fusion::{FusionFilter, ProcessNoise, ThermalInputs};
+use crate::fusion::{DEFAULT_RATE_PRIOR_K_PER_S, FusionFilter, ProcessNoise, ThermalInputs};
 use crate::model::{CalibratedModel, ModelError, ParameterSigma};
 use crate::params::PARAMETER_SET_COUNT;
 use crate::selection::{blend, select_nearest};
@@ -699,19 +699,31 @@ impl Estimator {
         for (index, slot) in sigma_pct.iter_mut().enumerate() {
             *slot = model.sigma_for_set(index);
         }
-        let noise = match &model.thermal {
-            Some(t) => ProcessNoise {
+        let noise = match (&model.thermal, &model.heating_rate) {
+            (Some(t), _) => ProcessNoise {
                 magnet_k2_per_s: t.magnet_process_noise_k2_per_s,
                 winding_k2_per_s: t.winding_process_noise_k2_per_s,
                 rate_k2_per_s3: config.heating_rate_noise_k2_per_s3,
                 rate_correlation_s: config.heating_rate_correlation_s,
+                rate_prior_k_per_s: DEFAULT_RATE_PRIOR_K_PER_S,
             },
-            None => ProcessNoise {
-                magnet_k2_per_s: config.prediction_noise_k2_per_s,
-                winding_k2_per_s: config.prediction_noise_k2_per_s,
-                rate_k2_per_s3: config.heating_rate_noise_k2_per_s3,
-                rate_correlation_s: config.heating_rate_correlation_s,
-            },
+            // Without a thermal model the learnt rate is the only prediction of a
+            // heating: it must expect the rates the calibration bench had (a
+            // time-compressed bench 1–3 K/s), never less than the configured ones.
+            (None, rate) => {
+                let rms_k_per_s = rate.map_or(0.0, |r| r.rms_k_per_s);
+                ProcessNoise {
+                    magnet_k2_per_s: config.prediction_noise_k2_per_s,
+                    winding_k2_per_s: config.prediction_noise_k2_per_s,
+                    rate_k2_per_s3: config.heating_rate_noise_k2_per_s3.max(
+                        rate.map_or(0.0, |r| {
+                            r.rate_noise_k2_per_s3(config.heating_rate_correlation_s)
+                        }),
+                    ),
+                    rate_correlation_s: config.heating_rate_correlation_s,
+                    rate_prior_k_per_s: DEFAULT_RATE_PRIOR_K_PER_S.max(rms_k_per_s),
+                }
+            }
         };
         let filter = FusionFilter::new(model.thermal.as_ref().map(|t| t.dynamics), noise);
         let mut winding_reference_c = [f64::NAN; MAX_TABLES];

@@ -30,6 +30,9 @@
 //! * 3: version 2 followed by the optional thermal model ([`ThermalModel`], identified
 //!   by `pmtemp calibrate --thermal-data`). Version 1 and 2 files load without one;
 //!   the estimator's fusion then runs with its random-walk prediction.
+//! * 4: version 3 followed by the optional magnet heating rate of the calibration
+//!   recordings ([`MagnetHeatingRate`]). Older files load without one; the fusion
+//!   filter then uses the configured heating-rate noise.
 //!
 //! Every check runs before any content is trusted: length, magic, version, exact size,
 //! checksum, decoding (with an allocation limit), then [`CalibratedModel::validate`].
@@ -37,7 +40,7 @@
 use crate::extension::{ChannelReference, ModelExtension};
 use crate::model::{CalibratedModel, CreationInfo, ModelError, ParameterSigma};
 use crate::params::ParameterSets;
-use crate::thermal::ThermalModel;
+use crate::thermal::{MagnetHeatingRate, ThermalModel};
 use crate::voltage_error::VoltageErrorTable;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -45,9 +48,9 @@ use std::path::{Path, PathBuf};
 /// First 8 bytes of every table file.
 pub const MAGIC: [u8; 8] = *b"PMTEMPT\0";
 /// Version this build writes.
-pub const FORMAT_VERSION: u32 = 3;
+pub const FORMAT_VERSION: u32 = 4;
 /// Versions this build reads.
-pub const SUPPORTED_VERSIONS: &[u32] = &[1, 2, 3];
+pub const SUPPORTED_VERSIONS: &[u32] = &[1, 2, 3, 4];
 /// Conventional file name extension.
 pub const FILE_EXTENSION: &str = "pmtt";
 
@@ -168,15 +171,28 @@ pub struct PayloadV3 {
     pub thermal: Option<ThermalModel>,
 }
 
+/// The model content of format version 4: version 3 plus the magnet heating rate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PayloadV4 {
+    pub parameters: ParameterSets,
+    pub parameter_sigma_pct: [[ParameterSigma; 2]; 4],
+    pub tables: Vec<VoltageErrorTable>,
+    pub extension: ModelExtension,
+    pub channel_references: Vec<ChannelReference>,
+    pub thermal: Option<ThermalModel>,
+    pub heating_rate: Option<MagnetHeatingRate>,
+}
+
 /// Borrowed form of the current payload, so that encoding copies nothing.
 #[derive(Serialize)]
-struct PayloadV3Ref<'a> {
+struct PayloadV4Ref<'a> {
     parameters: &'a ParameterSets,
     parameter_sigma_pct: &'a [[ParameterSigma; 2]; 4],
     tables: &'a [VoltageErrorTable],
     extension: &'a ModelExtension,
     channel_references: &'a [ChannelReference],
     thermal: &'a Option<ThermalModel>,
+    heating_rate: &'a Option<MagnetHeatingRate>,
 }
 
 /// A payload of any supported format version.
@@ -185,6 +201,7 @@ pub enum Payload {
     V1(PayloadV1),
     V2(PayloadV2),
     V3(PayloadV3),
+    V4(PayloadV4),
 }
 
 impl Payload {
@@ -193,6 +210,7 @@ impl Payload {
             1 => decode_exact(bytes, "payload").map(Payload::V1),
             2 => decode_exact(bytes, "payload").map(Payload::V2),
             3 => decode_exact(bytes, "payload").map(Payload::V3),
+            4 => decode_exact(bytes, "payload").map(Payload::V4),
             found => Err(TableFileError::UnsupportedVersion {
                 found,
                 supported: SUPPORTED_VERSIONS,
@@ -211,6 +229,7 @@ impl Payload {
                 extension: ModelExtension::default(),
                 channel_references: Vec::new(),
                 thermal: None,
+                heating_rate: None,
             },
             Payload::V2(p) => CalibratedModel {
                 motor_id: header.motor_id,
@@ -221,6 +240,7 @@ impl Payload {
                 extension: p.extension,
                 channel_references: p.channel_references,
                 thermal: None,
+                heating_rate: None,
             },
             Payload::V3(p) => CalibratedModel {
                 motor_id: header.motor_id,
@@ -231,6 +251,18 @@ impl Payload {
                 extension: p.extension,
                 channel_references: p.channel_references,
                 thermal: p.thermal,
+                heating_rate: None,
+            },
+            Payload::V4(p) => CalibratedModel {
+                motor_id: header.motor_id,
+                created: header.created,
+                parameters: p.parameters,
+                parameter_sigma_pct: p.parameter_sigma_pct,
+                tables: p.tables,
+                extension: p.extension,
+                channel_references: p.channel_references,
+                thermal: p.thermal,
+                heating_rate: p.heating_rate,
             },
         }
     }
@@ -360,13 +392,14 @@ impl CalibratedModel {
             motor_id: self.motor_id.clone(),
             created: self.created.clone(),
         });
-        let payload = encode(&PayloadV3Ref {
+        let payload = encode(&PayloadV4Ref {
             parameters: &self.parameters,
             parameter_sigma_pct: &self.parameter_sigma_pct,
             tables: &self.tables,
             extension: &self.extension,
             channel_references: &self.channel_references,
             thermal: &self.thermal,
+            heating_rate: &self.heating_rate,
         });
         let mut out = Vec::with_capacity(PREFIX_LEN + header.len() + payload.len() + CRC_LEN);
         out.extend_from_slice(&MAGIC);

@@ -59,6 +59,8 @@ pub struct ProcessNoise {
     pub rate_k2_per_s3: f64,
     /// Correlation time of the heating-rate disturbance, s (first-order Gauss-Markov).
     pub rate_correlation_s: f64,
+    /// Prior standard deviation of the heating-rate disturbance at a start, K/s.
+    pub rate_prior_k_per_s: f64,
 }
 
 /// The operating point over a prediction interval.
@@ -88,8 +90,9 @@ pub struct FusionFilter {
     lag_noise_k2_per_s: f64,
 }
 
-/// Prior standard deviation of the heating-rate disturbance, K/s.
-const RATE_PRIOR_K_PER_S: f64 = 0.05;
+/// Prior standard deviation of the heating-rate disturbance without better knowledge,
+/// K/s.
+pub const DEFAULT_RATE_PRIOR_K_PER_S: f64 = 0.05;
 
 /// Share of the voltage model's systematic variance that all operating points have in
 /// common (γ of the module docs). 0 would let the filter average the error of many
@@ -140,7 +143,7 @@ impl FusionFilter {
         self.p = Matrix5::from_diagonal(&Vector5::new(
             tm_var_k2 + shared_var + local_var,
             tw_var,
-            RATE_PRIOR_K_PER_S * RATE_PRIOR_K_PER_S,
+            self.noise.rate_prior_k_per_s * self.noise.rate_prior_k_per_s,
             shared_var,
             local_var,
         ));
@@ -166,7 +169,7 @@ impl FusionFilter {
         self.p = Matrix5::from_diagonal(&Vector5::new(
             tm_var_k2,
             tw_var,
-            RATE_PRIOR_K_PER_S * RATE_PRIOR_K_PER_S,
+            self.noise.rate_prior_k_per_s * self.noise.rate_prior_k_per_s,
             0.0,
             0.0,
         ));
@@ -347,6 +350,7 @@ mod tests {
         winding_k2_per_s: 0.01,
         rate_k2_per_s3: 1e-6,
         rate_correlation_s: 60.0,
+        rate_prior_k_per_s: DEFAULT_RATE_PRIOR_K_PER_S,
     };
     const BLOCK_S: f64 = 0.02;
 

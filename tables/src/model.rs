@@ -5,7 +5,7 @@ use crate::extension::{ChannelReference, ExtensionError, ModelExtension};
 use crate::params::{
     CurrentRegion, MotorParameters, OperatingCondition, ParameterSets, ParameterSetsError,
 };
-use crate::thermal::{ThermalModel, ThermalModelError};
+use crate::thermal::{MagnetHeatingRate, ThermalModel, ThermalModelError};
 use crate::voltage_error::{TableError, VoltageErrorTable};
 use pmtemp_shared::MAX_TABLES;
 use serde::{Deserialize, Serialize};
@@ -135,6 +135,10 @@ pub struct CalibratedModel {
     /// thermocouples (format 3; absent in older files and when not identified).
     #[serde(default)]
     pub thermal: Option<ThermalModel>,
+    /// The magnet's heating pace in the calibration recordings (format 4; absent in
+    /// older files and when too few segments had a thermocouple).
+    #[serde(default)]
+    pub heating_rate: Option<MagnetHeatingRate>,
 }
 
 impl CalibratedModel {
@@ -164,6 +168,7 @@ impl CalibratedModel {
             extension: ModelExtension::default(),
             channel_references: Vec::new(),
             thermal: None,
+            heating_rate: None,
         };
         model.validate()?;
         Ok(model)
@@ -238,6 +243,9 @@ impl CalibratedModel {
         self.extension.validate_for(self.tables.len())?;
         if let Some(thermal) = &self.thermal {
             thermal.validate()?;
+        }
+        if let Some(rate) = &self.heating_rate {
+            rate.validate()?;
         }
         for r in &self.channel_references {
             let fail = |reason: String| {

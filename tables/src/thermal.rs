@@ -100,6 +100,71 @@ pub struct ThermalDynamics {
     pub reference_coolant_c: f64,
 }
 
+/// How fast the magnet's temperature moved in the calibration recordings, from their
+/// thermocouple: the pace the estimator's fusion filter must follow when it has no
+/// thermal model to predict the heating (table file format 4).
+///
+/// A bench that compresses the thermal run (the simulator's calibration and
+/// validation scenarios heat the magnet at 1–3 K/s, thirty times a real motor) needs a
+/// filter that expects such rates; a real-pace bench measures a few hundredths of a
+/// K/s, below the estimator's default, which then stays.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MagnetHeatingRate {
+    /// RMS of dTm/dt between successive steady segments, K/s.
+    pub rms_k_per_s: f64,
+    /// Pairs of segments it was measured from.
+    pub pairs: usize,
+}
+
+impl MagnetHeatingRate {
+    /// A difference over a longer interval averages the rate over it (a heating and a
+    /// cooling between two segments would cancel).
+    pub const MAX_PAIR_INTERVAL_S: f64 = 10.0;
+    /// Fewer pairs say nothing about a recording's pace.
+    pub const MIN_PAIRS: usize = 10;
+
+    /// From `(t_mid_s, t_magnet_c)` of successive steady segments of each recording;
+    /// `None` with too few usable pairs.
+    pub fn from_segments<'a>(
+        recordings: impl IntoIterator<Item = &'a [(f64, f64)]>,
+    ) -> Option<Self> {
+        let mut sum_sq = 0.0;
+        let mut pairs = 0usize;
+        for segments in recordings {
+            for w in segments.windows(2) {
+                let ((t0, m0), (t1, m1)) = (w[0], w[1]);
+                let dt = t1 - t0;
+                let rate = (m1 - m0) / dt;
+                if dt > 0.0 && dt <= Self::MAX_PAIR_INTERVAL_S && rate.is_finite() {
+                    sum_sq += rate * rate;
+                    pairs += 1;
+                }
+            }
+        }
+        (pairs >= Self::MIN_PAIRS).then(|| Self {
+            rms_k_per_s: (sum_sq / pairs as f64).sqrt(),
+            pairs,
+        })
+    }
+
+    /// Process noise density of a first-order Gauss-Markov heating rate of correlation
+    /// time `correlation_s` whose stationary RMS is this one, K²/s³.
+    pub fn rate_noise_k2_per_s3(&self, correlation_s: f64) -> f64 {
+        2.0 * self.rms_k_per_s * self.rms_k_per_s / correlation_s
+    }
+
+    pub fn validate(&self) -> Result<(), ThermalModelError> {
+        if !self.rms_k_per_s.is_finite() || self.rms_k_per_s < 0.0 {
+            return Err(ThermalModelError::Field {
+                field: "heating_rate.rms_k_per_s",
+                value: self.rms_k_per_s,
+                reason: "must be finite and not negative",
+            });
+        }
+        Ok(())
+    }
+}
+
 /// The identified thermal model, stored in the table file (format 3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ThermalModel {

@@ -64,6 +64,7 @@ fn fixture_model() -> CalibratedModel {
         extension: ModelExtension::default(),
         channel_references: Vec::new(),
         thermal: None,
+        heating_rate: None,
     }
 }
 

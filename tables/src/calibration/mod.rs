@@ -49,6 +49,7 @@ use crate::extension::ModelExtension;
 use crate::model::{CalibratedModel, CreationInfo, ModelError, ParameterSigma};
 use crate::params::{CurrentRegion, MotorParameters, OperatingCondition, ParameterSets};
 use crate::recording::{Recording, names};
+use crate::thermal::MagnetHeatingRate;
 use crate::voltage_error::{Axis, InverterModel, VoltageErrorTable};
 use inverter_fit::DvqPoint;
 use options::{MotorFile, OptionError};
@@ -316,12 +317,15 @@ pub fn calibrate(
     progress.begin("stage 1: flux and temperature coefficient", 1);
     let zero = usable(PointClass::ZeroCurrent, None, &point_use);
     let zero_refs: Vec<&SteadyPoint> = zero.iter().map(|&i| &points[i]).collect();
-    let flux = stages::fit_flux(
+    let mut flux = stages::fit_flux(
         &zero_refs,
         motor.t0_c,
         motor.design.flux_wb,
         motor.design.beta_per_k,
     )?;
+    if !opt.flux_curvature {
+        flux.curvature = None;
+    }
     for &i in &zero {
         point_use[i].stage = Some(Stage::Flux);
     }
@@ -498,6 +502,7 @@ pub fn calibrate(
         })
         .collect();
     let channel_references = references::calibration_references(&table_segments, n_tables);
+    let heating_rate = magnet_heating_rate(recordings);
 
     let model = CalibratedModel {
         motor_id: motor.motor_id.clone(),
@@ -524,6 +529,7 @@ pub fn calibrate(
         },
         channel_references,
         thermal: None,
+        heating_rate,
     };
     model.validate()?;
     Ok(Calibration {
@@ -664,6 +670,26 @@ impl Calibration {
 
 /// Detect segments in in-memory recordings and calibrate (convenience for tests and
 /// small data; the command line streams detection instead).
+/// The magnet's heating pace over the steady segments of every recording with a
+/// thermocouple (see [`MagnetHeatingRate`]).
+fn magnet_heating_rate(recordings: &[RecordingSegments]) -> Option<MagnetHeatingRate> {
+    let per_recording: Vec<Vec<(f64, f64)>> = recordings
+        .iter()
+        .filter_map(|r| {
+            let i = r.report.channel_index(names::T_MAGNET_C)?;
+            Some(
+                r.report
+                    .segments
+                    .iter()
+                    .map(|s| (0.5 * (s.t_start_s + s.t_end_s), s.means[i]))
+                    .filter(|(_, t)| t.is_finite())
+                    .collect(),
+            )
+        })
+        .collect();
+    MagnetHeatingRate::from_segments(per_recording.iter().map(Vec::as_slice))
+}
+
 pub fn calibrate_recordings(
     motor: &MotorFile,
     recordings: &[(&str, &Recording)],

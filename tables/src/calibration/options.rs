@@ -143,6 +143,9 @@ pub struct CalibrationOptions {
     pub region_boundary_a: f64,
     /// Points slower than this are not used: eq. (3) divides by ωe, min^-1.
     pub min_speed_rpm: f64,
+    /// Keep a second-order term of Φ(T) when stage 1's data show one beyond their
+    /// scatter (the `flux_curvature` extension); false keeps eq. (2)'s straight line.
+    pub flux_curvature: bool,
     pub steady: SteadyOptions,
     pub grid: GridOptions,
     pub inverter: InverterOptions,
@@ -156,6 +159,7 @@ impl Default for CalibrationOptions {
             zero_current_tolerance_a: 2.0,
             region_boundary_a: 50.0,
             min_speed_rpm: 300.0,
+            flux_curvature: true,
             steady: SteadyOptions::default(),
             grid: GridOptions::default(),
             inverter: InverterOptions::default(),

@@ -89,6 +89,7 @@ pub fn two_table_model() -> CalibratedModel {
         extension: Default::default(),
         channel_references: Vec::new(),
         thermal: None,
+        heating_rate: None,
     };
     model.validate().unwrap();
     model
