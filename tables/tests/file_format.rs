@@ -108,6 +108,19 @@ fn fixture_v3_path() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/v3_fixture.pmtt")
 }
 
+fn fixture_v4_path() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/v4_fixture.pmtt")
+}
+
+fn fixture_model_v4() -> CalibratedModel {
+    let mut m = fixture_model_v3();
+    m.heating_rate = Some(pmtemp_tables::thermal::MagnetHeatingRate {
+        rms_k_per_s: 1.25,
+        pairs: 1840,
+    });
+    m
+}
+
 fn fixture_model_v3() -> CalibratedModel {
     use pmtemp_tables::thermal::{
         MagnetNode, ThermalDynamics, ThermalFit, ThermalModel, WindingNode,
@@ -164,7 +177,7 @@ fn round_trip_bytes_file_and_json() {
     assert_same(&CalibratedModel::load(&path).unwrap(), &m, "file");
     assert!(!dir.join("model.pmtt.tmp").exists());
     let json = m.to_json();
-    assert!(json.contains("\"format_version\": 3") && json.contains("test-motor-75kW"));
+    assert!(json.contains("\"format_version\": 4") && json.contains("test-motor-75kW"));
     assert_same(&CalibratedModel::from_json(&json).unwrap(), &m, "json");
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -236,7 +249,7 @@ fn trailing_data_bad_magic_and_version_say_so() {
     assert!(e.to_string().starts_with("not a pmtemp table file"), "{e}");
 
     let mut v4 = fixture_model().to_bytes();
-    v4[8..12].copy_from_slice(&4u32.to_le_bytes());
+    v4[8..12].copy_from_slice(&5u32.to_le_bytes());
     let n = v4.len();
     let crc = crc32fast::hash(&v4[..n - 4]);
     v4[n - 4..].copy_from_slice(&crc.to_le_bytes());
@@ -245,16 +258,16 @@ fn trailing_data_bad_magic_and_version_say_so() {
         matches!(
             e,
             TableFileError::UnsupportedVersion {
-                found: 4,
-                supported: &[1, 2, 3]
+                found: 5,
+                supported: &[1, 2, 3, 4]
             }
         ),
         "{e}"
     );
-    assert!(e.to_string().contains("version 4"), "{e}");
+    assert!(e.to_string().contains("version 5"), "{e}");
     // The header of an intact file of another version is still readable.
     let (version, header) = read_header(&v4).unwrap();
-    assert_eq!((version, header.motor_id.as_str()), (4, "PM75-0001"));
+    assert_eq!((version, header.motor_id.as_str()), (5, "PM75-0001"));
 }
 
 #[test]
@@ -328,7 +341,7 @@ fn json_export_is_checked_too() {
     let m = fixture_model();
     let json = m
         .to_json()
-        .replace("\"format_version\": 3", "\"format_version\": 9");
+        .replace("\"format_version\": 4", "\"format_version\": 9");
     assert!(matches!(
         CalibratedModel::from_json(&json),
         Err(TableFileError::UnsupportedVersion { found: 9, .. })
@@ -349,13 +362,13 @@ fn v1_fixture_still_loads() {
     // A version 1 file has no extension and no channel references.
     assert!(m.extension.is_empty() && m.channel_references.is_empty());
     assert_same(&m, &fixture_model(), "v1 fixture");
-    // Re-saved, it is a version 3 file with the same content.
+    // Re-saved, it is a version 4 file with the same content.
     let again = m.to_bytes();
-    assert_eq!(u32::from_le_bytes(again[8..12].try_into().unwrap()), 3);
+    assert_eq!(u32::from_le_bytes(again[8..12].try_into().unwrap()), 4);
     assert_same(
         &CalibratedModel::from_bytes(&again).unwrap(),
         &m,
-        "v1 re-saved as v3",
+        "v1 re-saved as v4",
     );
 }
 
@@ -387,14 +400,37 @@ fn v3_fixture_still_loads() {
         &fixture_model_v3(),
         "v3 fixture",
     );
-    assert_eq!(
-        FORMAT_VERSION, 3,
-        "a new version must keep the tests for v1 to v3 and add its own fixture"
+    assert!(
+        CalibratedModel::from_bytes(&bytes)
+            .unwrap()
+            .heating_rate
+            .is_none()
     );
     assert_same(
         &CalibratedModel::from_json(&fixture_model_v3().to_json()).unwrap(),
         &fixture_model_v3(),
         "v3 json",
+    );
+}
+
+/// Same for format 4, with the magnet heating rate of calibration.
+#[test]
+fn v4_fixture_still_loads() {
+    let bytes = std::fs::read(fixture_v4_path()).expect("tests/data/v4_fixture.pmtt is checked in");
+    assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 4);
+    assert_same(
+        &CalibratedModel::from_bytes(&bytes).unwrap(),
+        &fixture_model_v4(),
+        "v4 fixture",
+    );
+    assert_eq!(
+        FORMAT_VERSION, 4,
+        "a new version must keep the tests for v1 to v4 and add its own fixture"
+    );
+    assert_same(
+        &CalibratedModel::from_json(&fixture_model_v4().to_json()).unwrap(),
+        &fixture_model_v4(),
+        "v4 json",
     );
 }
 
@@ -430,13 +466,13 @@ fn an_invalid_extension_is_refused_with_its_term() {
     );
 }
 
-/// Regenerates the v3 fixture: `cargo test -p pmtemp-tables --test file_format --
+/// Regenerates the v4 fixture: `cargo test -p pmtemp-tables --test file_format --
 /// --ignored`. Only for a deliberate new fixture; never to make a loading test pass.
-/// (The v1 and v2 fixtures can no longer be written: this build writes version 3.)
+/// (The v1 to v3 fixtures can no longer be written: this build writes version 4.)
 #[test]
 #[ignore]
-fn write_v3_fixture() {
-    let path = fixture_v3_path();
+fn write_v4_fixture() {
+    let path = fixture_v4_path();
     std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-    std::fs::write(&path, fixture_model_v3().to_bytes()).unwrap();
+    std::fs::write(&path, fixture_model_v4().to_bytes()).unwrap();
 }
