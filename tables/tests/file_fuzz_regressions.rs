@@ -8,9 +8,9 @@ use pmtemp_tables::CalibratedModel;
 use pmtemp_tables::file::{FORMAT_VERSION, MAGIC};
 use proptest::prelude::*;
 
-/// A file of the current format (version 3, with an extension and a thermal model), so that the envelope
+/// A file of the current format (version 4, with an extension, a thermal model and a heating rate), so that the envelope
 /// cases reach the current decoder.
-const FIXTURE: &[u8] = include_bytes!("data/v3_fixture.pmtt");
+const FIXTURE: &[u8] = include_bytes!("data/v4_fixture.pmtt");
 /// The format 1 file, which must keep loading and must not panic when damaged either.
 const FIXTURE_V1: &[u8] = include_bytes!("data/v1_fixture.pmtt");
 
