@@ -290,11 +290,15 @@ fn the_command_adds_the_effect_and_a_second_run_adds_nothing() {
         h["after"]["max_abs_c"].as_f64().unwrap(),
     );
     assert!(ha * 3.0 <= hb && ha <= 3.0, "holdout max {hb} → {ha}");
-    // The table file carries the extension (format 3, the current one).
+    // The table file carries the extension (format 4, the current one): calibration's
+    // flux bend, then the diagnosed effect.
     let extended = CalibratedModel::load(&p("tables2.pmtt")).unwrap();
-    assert_eq!(extended.extension.effects(), vec!["dead_time_vdc"]);
+    assert_eq!(
+        extended.extension.effects(),
+        vec!["flux_curvature", "dead_time_vdc"]
+    );
     let bytes = std::fs::read(p("tables2.pmtt")).unwrap();
-    assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 3);
+    assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 4);
     let md = std::fs::read_to_string(p("report").join("diagnosis.md")).unwrap();
     assert!(md.contains("dead_time_vdc") && md.contains("residual_vs_vdc_v.svg"));
     assert!(p("report").join("residual_vs_vdc_v.svg").exists());
