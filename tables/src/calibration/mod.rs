@@ -45,9 +45,11 @@ pub mod segments;
 pub mod stages;
 pub mod voltage_tables;
 
+use crate::extension::ModelExtension;
 use crate::model::{CalibratedModel, CreationInfo, ModelError, ParameterSigma};
 use crate::params::{CurrentRegion, MotorParameters, OperatingCondition, ParameterSets};
 use crate::recording::{Recording, names};
+use crate::thermal::MagnetHeatingRate;
 use crate::voltage_error::{Axis, InverterModel, VoltageErrorTable};
 use inverter_fit::DvqPoint;
 use options::{MotorFile, OptionError};
@@ -315,12 +317,15 @@ pub fn calibrate(
     progress.begin("stage 1: flux and temperature coefficient", 1);
     let zero = usable(PointClass::ZeroCurrent, None, &point_use);
     let zero_refs: Vec<&SteadyPoint> = zero.iter().map(|&i| &points[i]).collect();
-    let flux = stages::fit_flux(
+    let mut flux = stages::fit_flux(
         &zero_refs,
         motor.t0_c,
         motor.design.flux_wb,
         motor.design.beta_per_k,
     )?;
+    if !opt.flux_curvature {
+        flux.curvature = None;
+    }
     for &i in &zero {
         point_use[i].stage = Some(Stage::Flux);
     }
@@ -448,13 +453,17 @@ pub fn calibrate(
                 omega_e_rad_s: p.omega_e_rad_s,
                 id_a: p.id_a,
                 iq_a: p.iq_a,
+                // With a bend in Φ(T) the table holds ΔVq at its own temperature; the
+                // extension adds the bend's change from there.
                 dvq_v: reference.dvq_for_temperature_v(
                     p.vq_ref_v,
                     p.omega_e_rad_s,
                     p.id_a,
                     p.iq_a,
                     p.t_magnet_c,
-                ),
+                ) - flux.curvature.map_or(0.0, |c| {
+                    c.flux_change_wb(p.t_magnet_c, temperature_c, reference.t0_c) * p.omega_e_rad_s
+                }),
                 volts_per_kelvin: reference.flux_wb * reference.beta_per_k * p.omega_e_rad_s,
             });
             point_use[i].table = Some(k);
@@ -493,6 +502,7 @@ pub fn calibrate(
         })
         .collect();
     let channel_references = references::calibration_references(&table_segments, n_tables);
+    let heating_rate = magnet_heating_rate(recordings);
 
     let model = CalibratedModel {
         motor_id: motor.motor_id.clone(),
@@ -511,9 +521,15 @@ pub fn calibrate(
         ),
         parameter_sigma_pct: [[ParameterSigma::ZERO; 2]; 4],
         tables: tables.iter().map(|t| t.table.clone()).collect(),
-        extension: Default::default(),
+        extension: ModelExtension {
+            terms: flux
+                .curvature
+                .map(|c| c.extension_terms())
+                .unwrap_or_default(),
+        },
         channel_references,
         thermal: None,
+        heating_rate,
     };
     model.validate()?;
     Ok(Calibration {
@@ -543,6 +559,8 @@ impl Calibration {
             Variant::TwoTables => {}
             Variant::OneTable => m.tables.truncate(1),
             Variant::Design => {
+                // Design parameters know nothing the calibration measured.
+                m.extension = ModelExtension::default();
                 m.parameters = ParameterSets::uniform(
                     self.design,
                     self.zero_current_tolerance_a,
@@ -551,6 +569,8 @@ impl Calibration {
                 m.tables = vec![VoltageErrorTable::zero(self.table_temperatures_c[0])];
             }
             Variant::Fitted => {
+                // The paper's section 4 model as it is, for comparison.
+                m.extension = ModelExtension::default();
                 m.parameters = self.fitted_sets.clone();
                 m.tables = vec![self.stage_constant_table()?];
             }
@@ -650,6 +670,26 @@ impl Calibration {
 
 /// Detect segments in in-memory recordings and calibrate (convenience for tests and
 /// small data; the command line streams detection instead).
+/// The magnet's heating pace over the steady segments of every recording with a
+/// thermocouple (see [`MagnetHeatingRate`]).
+fn magnet_heating_rate(recordings: &[RecordingSegments]) -> Option<MagnetHeatingRate> {
+    let per_recording: Vec<Vec<(f64, f64)>> = recordings
+        .iter()
+        .filter_map(|r| {
+            let i = r.report.channel_index(names::T_MAGNET_C)?;
+            Some(
+                r.report
+                    .segments
+                    .iter()
+                    .map(|s| (0.5 * (s.t_start_s + s.t_end_s), s.means[i]))
+                    .filter(|(_, t)| t.is_finite())
+                    .collect(),
+            )
+        })
+        .collect();
+    MagnetHeatingRate::from_segments(per_recording.iter().map(Vec::as_slice))
+}
+
 pub fn calibrate_recordings(
     motor: &MotorFile,
     recordings: &[(&str, &Recording)],
