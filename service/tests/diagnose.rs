@@ -199,9 +199,14 @@ fn device_drop_following_the_heatsink_temperature() {
 #[test]
 #[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
 fn nothing_is_added_without_an_extra_effect() {
+    // The calibration conditions themselves, recorded again (another seed: other
+    // noise, other ripple phase): nothing differs from what the model was fitted on.
+    // (`validate-varying` is not such a recording: its winding follows the coolant
+    // ramp, and with the flux bend calibrated the winding resistance shows; see
+    // `the_winding_resistance_is_what_validate_varying_adds`.)
     let base = model();
-    let rec = sim("validate-varying", "");
-    let d = diagnose(base, &rec, "validate-varying");
+    let rec = sim("grid-70", "seed = 43");
+    let d = diagnose(base, &rec, "grid-70");
     assert!(
         d.effect.is_none(),
         "invented {:?}",
@@ -216,6 +221,29 @@ fn nothing_is_added_without_an_extra_effect() {
     }
     assert_eq!(&unchanged, base);
     for c in d.candidates.iter().take(5) {
+        println!(
+            "grid-70 seed 43: {} {:.1} % — {}",
+            c.name,
+            100.0 * c.share,
+            c.verdict
+        );
+    }
+}
+
+/// `validate-varying` heats the magnet 30 → 90 °C while its coolant ramps 30 → 70 °C,
+/// so the winding is at neither table's calibration temperature most of the time:
+/// the stator resistance following the winding is an effect the model lacks (the
+/// plant has it, `effects.ra_winding = 1`), and it is the one added, at a physically
+/// possible size.
+#[test]
+#[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
+fn the_winding_resistance_is_what_validate_varying_adds() {
+    let rec = sim("validate-varying", "");
+    let d = diagnose(model(), &rec, "validate-varying");
+    let e = d.effect.as_ref().expect("the winding resistance");
+    assert_eq!(e.name, "ra_winding");
+    assert_eq!(e.plausibility.plausible, Some(true), "{:?}", e.plausibility);
+    for c in d.candidates.iter().take(3) {
         println!(
             "validate-varying: {} {:.1} % — {}",
             c.name,
@@ -239,7 +267,7 @@ fn run(args: &[&str]) -> (bool, String, String) {
 
 #[test]
 #[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
-fn the_command_adds_the_effect_and_a_second_run_adds_nothing() {
+fn the_command_adds_effects_until_none_is_left() {
     let dir = tempfile::tempdir().unwrap();
     let p = |n: &str| -> PathBuf { dir.path().join(n) };
     let s = |p: &PathBuf| p.display().to_string();
@@ -324,27 +352,40 @@ fn the_command_adds_the_effect_and_a_second_run_adds_nothing() {
         "estimate {max} vs diagnose holdout {ha}"
     );
 
-    // Diagnosing the extended model again: nothing left to add, the file is copied.
-    let (ok, stdout, stderr) = run(&[
-        "diagnose",
-        "--tables",
-        &s(&p("tables2.pmtt")),
-        "--data",
-        &s(&p("vdc.pmrec")),
-        "--out",
-        &s(&p("tables3.pmtt")),
-        "--set",
-        "filter_time_constant_s=0.3",
-        "--json",
-        "--quiet",
-    ]);
-    assert!(ok, "{stderr}");
-    let j: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    // Diagnosing the extended model again: what the DC link's error hid, the winding
+    // resistance (validate-vdc is validate-varying, whose winding follows the coolant
+    // ramp; see `the_winding_resistance_is_what_validate_varying_adds`), then nothing.
+    let rediagnose = |from: &str, to: &str| {
+        let (ok, stdout, stderr) = run(&[
+            "diagnose",
+            "--tables",
+            &s(&p(from)),
+            "--data",
+            &s(&p("vdc.pmrec")),
+            "--out",
+            &s(&p(to)),
+            "--set",
+            "filter_time_constant_s=0.3",
+            "--json",
+            "--quiet",
+        ]);
+        assert!(ok, "{stderr}");
+        serde_json::from_str::<serde_json::Value>(&stdout).unwrap()
+    };
+    let j = rediagnose("tables2.pmtt", "tables3.pmtt");
+    assert_eq!(j["effect"]["name"], "ra_winding", "{}", j["effect"]);
+    assert_eq!(j["effect"]["plausible"], true, "{}", j["effect"]);
+    let extended = CalibratedModel::load(&p("tables3.pmtt")).unwrap();
+    assert_eq!(
+        extended.extension.effects(),
+        vec!["flux_curvature", "dead_time_vdc", "ra_winding"]
+    );
+    let j = rediagnose("tables3.pmtt", "tables4.pmtt");
     assert!(j["effect"].is_null(), "{}", j["effect"]);
     assert_eq!(j["before"], j["after"]);
     // What is written differs from the input at most in the tables' sigma, which the
     // residual on these recordings may raise once more (it never lowers it).
-    let mut again = CalibratedModel::load(&p("tables3.pmtt")).unwrap();
+    let mut again = CalibratedModel::load(&p("tables4.pmtt")).unwrap();
     for (t, before) in again.tables.iter_mut().zip(&extended.tables) {
         assert!(t.sigma_v >= before.sigma_v);
         t.sigma_v = before.sigma_v;
