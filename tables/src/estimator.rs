@@ -552,6 +552,14 @@ impl Default for State {
     }
 }
 
+/// Without a thermal model, a change of |ωe| or |i|² by more than this share of the
+/// operating point where the heating rate was learnt makes it unknown again.
+const RATE_OPERATING_POINT_SHARE: f64 = 0.1;
+
+/// |i|² below which a change of current counts against this floor instead, A² (50 A:
+/// copper losses there are a small part of the heating).
+const RATE_CURRENT_FLOOR_A2: f64 = 2500.0;
+
 /// One fusion block: sums over `fusion_interval_s` of samples.
 #[derive(Debug, Clone, Copy, Default)]
 struct Block {
@@ -573,6 +581,8 @@ struct Block {
     winding_count: u32,
     coolant_sum_c: f64,
     coolant_count: u32,
+    /// A sample of the block was in a current or speed transient.
+    transient: bool,
 }
 
 /// The fusion side of the estimator: the filter, the block being collected and what
@@ -597,6 +607,9 @@ struct Fusion {
     innovation_mean_c: f64,
     /// Last coolant temperature seen (NaN: none yet).
     coolant_c: f64,
+    /// Mean |ωe| (rad/s) and |i|² (A²) of the block where the heating rate was last
+    /// forgotten (NaN: not yet): the losses the learnt rate belongs to.
+    rate_learnt_at: [f64; 2],
     output_c: f64,
     output_sigma_c: f64,
 }
@@ -613,6 +626,7 @@ impl Fusion {
             measured_at: [f64::NAN; 3],
             innovation_mean_c: 0.0,
             coolant_c: f64::NAN,
+            rate_learnt_at: [f64::NAN; 2],
             output_c: f64::NAN,
             output_sigma_c: f64::NAN,
         }
@@ -1252,6 +1266,7 @@ impl Estimator {
         let b = &mut fu.block;
         b.samples += 1;
         b.last_ns = ts;
+        b.transient |= e.flags & flags::TRANSIENT != 0;
         if e.usable {
             b.usable += 1;
             b.raw_sum_c += e.raw_c;
@@ -1301,6 +1316,25 @@ impl Estimator {
             current_sq_a2: block.current_sq_sum_a2 / samples,
             coolant_c: fu.coolant_c,
         };
+        if self.model.thermal.is_none() {
+            // Without a thermal model the learnt rate is the heating that the losses of
+            // one operating point caused; a step or a drift of speed or current changes
+            // the losses, so that rate is no longer known (a magnet heating at 1.4 K/s
+            // at 3000 min⁻¹ and 0.4 K/s at 1800 min⁻¹ otherwise overshoots by 1 °C
+            // for seconds after the change, `validate-constant`). With a thermal model
+            // the losses are modelled and the rate is only what the model lacks.
+            let [omega_then, current_sq_then] = fu.rate_learnt_at;
+            let moved = |now: f64, then: f64, floor: f64| {
+                !((now - then).abs() <= RATE_OPERATING_POINT_SHARE * then.max(floor))
+            };
+            if block.transient
+                || moved(inputs.omega_abs_rad_s, omega_then, cfg.min_speed_rad_s)
+                || moved(inputs.current_sq_a2, current_sq_then, RATE_CURRENT_FLOOR_A2)
+            {
+                fu.filter.forget_rate();
+                fu.rate_learnt_at = [inputs.omega_abs_rad_s, inputs.current_sq_a2];
+            }
+        }
         let winding =
             (block.winding_count > 0).then(|| block.winding_sum_c / block.winding_count as f64);
         let measured =

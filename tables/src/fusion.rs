@@ -177,6 +177,22 @@ impl FusionFilter {
         self.measured = false;
     }
 
+    /// The heating rate is not known any more: its variance goes back to the prior and
+    /// its correlations with the rest of the state are dropped (which keeps the
+    /// covariance positive semi-definite); its mean stays, the best guess until the
+    /// measurements show the new rate.
+    pub fn forget_rate(&mut self) {
+        let prior_k2_per_s2 = self.noise.rate_prior_k_per_s * self.noise.rate_prior_k_per_s;
+        if !self.ready || self.p[(RATE, RATE)] >= prior_k2_per_s2 {
+            return;
+        }
+        for k in 0..5 {
+            self.p[(RATE, k)] = 0.0;
+            self.p[(k, RATE)] = 0.0;
+        }
+        self.p[(RATE, RATE)] = prior_k2_per_s2;
+    }
+
     /// A voltage-model measurement has been taken since the start.
     pub fn has_measured(&self) -> bool {
         self.measured
@@ -376,6 +392,43 @@ mod tests {
         }
         // Independent errors would give 2/√500 ≈ 0.09 K.
         assert!(sigma(&f) > 1.9, "sigma {}", sigma(&f));
+    }
+
+    /// A magnet heating at 1 K/s, then at none: with the rate forgotten at the change
+    /// the estimate follows the new rate sooner, and the covariance stays a covariance.
+    #[test]
+    fn a_forgotten_rate_is_relearnt_sooner() {
+        let noise = ProcessNoise {
+            rate_prior_k_per_s: 1.0,
+            ..NOISE
+        };
+        let run = |forget: bool| {
+            let mut f = FusionFilter::new(None, noise);
+            let mut truth_c = 30.0;
+            f.start(truth_c, 0.01, 0.1, None);
+            for _ in 0..1500 {
+                truth_c += BLOCK_S;
+                f.predict(BLOCK_S, &still());
+                f.update_magnet(truth_c, 0.01, 0.1, 1.0);
+            }
+            let learnt_k_per_s = f.x[RATE];
+            if forget {
+                f.forget_rate();
+                assert!(f.p.cholesky().is_some(), "{}", f.p);
+                assert_eq!(f.x[RATE], learnt_k_per_s);
+            }
+            let mut worst_c: f64 = 0.0;
+            for _ in 0..250 {
+                f.predict(BLOCK_S, &still());
+                f.update_magnet(truth_c, 0.01, 0.1, 1.0);
+                worst_c = worst_c.max((f.magnet_c() - truth_c).abs());
+            }
+            (learnt_k_per_s, worst_c)
+        };
+        let (rate_k_per_s, kept_c) = run(false);
+        let (_, forgotten_c) = run(true);
+        assert!(rate_k_per_s > 0.5, "learnt {rate_k_per_s} K/s");
+        assert!(forgotten_c < 0.7 * kept_c, "{forgotten_c} vs {kept_c} °C");
     }
 
     #[test]
