@@ -13,6 +13,7 @@
 use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{Criterion, criterion_group, criterion_main};
 use pmtemp_shared::{InverterSample, SelectionMode, channel};
+use pmtemp_tables::extension::{ExtensionTerm, ModelExtension, Multiplier};
 use pmtemp_tables::model::ParameterSigma;
 use pmtemp_tables::{
     Axis, CalibratedModel, CreationInfo, Estimator, EstimatorConfig, InverterModel,
@@ -142,12 +143,41 @@ fn bench_cpu(c: &mut Criterion<ThreadCpuTime>) {
     bench(c, "thread_cpu");
 }
 
+/// `model()` with the extension calibration adds when stage 1 finds the flux's bend in
+/// temperature (coefficients of the default motor's calibration, session 11): what a
+/// calibrated table file costs per step.
+fn model_with_flux_bend() -> CalibratedModel {
+    let mut m = model();
+    m.extension = ModelExtension {
+        terms: [
+            (Multiplier::OmegaTemperatureDeviation, 4.714e-6),
+            (Multiplier::OmegaFluxCurvature, -6.847e-8),
+        ]
+        .into_iter()
+        .map(|(multiplier, coefficient)| ExtensionTerm {
+            effect: "flux_curvature".into(),
+            channel: None,
+            reference: Vec::new(),
+            multiplier,
+            coefficient,
+        })
+        .collect(),
+    };
+    m
+}
+
 fn bench<M: Measurement + 'static>(c: &mut Criterion<M>, clock: &str) {
-    let m = model();
-    let samples = samples(&m);
-    for (name, selection) in [
-        ("two_tables_nearest", SelectionMode::Nearest),
-        ("two_tables_blend", SelectionMode::Blend),
+    let plain = model();
+    let bent = model_with_flux_bend();
+    let samples = samples(&plain);
+    for (name, selection, m) in [
+        ("two_tables_nearest", SelectionMode::Nearest, &plain),
+        ("two_tables_blend", SelectionMode::Blend, &plain),
+        (
+            "two_tables_nearest_flux_bend",
+            SelectionMode::Nearest,
+            &bent,
+        ),
     ] {
         let config = EstimatorConfig {
             selection,

@@ -31,6 +31,8 @@ fn steps_with_an_extension_allocate_nothing() {
             term(Some("f_sw_hz"), &[1e4], Multiplier::TableDvq, 1e-5),
             term(None, &[], Multiplier::OmegaTemperatureDeviation, -3e-6),
             term(None, &[], Multiplier::OmegaTemperatureDeviationSq, -7e-8),
+            // What calibration's flux bend adds.
+            term(None, &[], Multiplier::OmegaFluxCurvature, -6.8e-8),
             term(Some("t_coolant_c"), &[40.0], Multiplier::IdOmegaE, 1e-9),
         ],
     };
