@@ -177,10 +177,15 @@ impl FusionFilter {
         self.measured = false;
     }
 
-    /// The heating rate is not known any more: its variance goes back to the prior and
-    /// its correlations with the rest of the state are dropped (which keeps the
-    /// covariance positive semi-definite); its mean stays, the best guess until the
-    /// measurements show the new rate.
+    /// The heating rate is not known any more: its correlations with the rest of the
+    /// state are dropped (which keeps the covariance positive semi-definite), its mean
+    /// stays and its variance becomes the prior's plus a quarter of the old rate
+    /// squared: the new rate may differ from the old one by half of it at one sigma.
+    /// After a step from 3000 to 1800 min⁻¹ the magnet heats at a quarter of the rate
+    /// before, and with the prior's variance alone the filter kept heating at the old
+    /// rate for seconds. The mean stays because a reset to zero starts every step with
+    /// a lag. (A sigma of the whole old rate: two tables' max error the same, one-table
+    /// coverage lower; README, "The heating rate belongs to an operating point".)
     pub fn forget_rate(&mut self) {
         let prior_k2_per_s2 = self.noise.rate_prior_k_per_s * self.noise.rate_prior_k_per_s;
         if !self.ready || self.p[(RATE, RATE)] >= prior_k2_per_s2 {
@@ -190,7 +195,8 @@ impl FusionFilter {
             self.p[(RATE, k)] = 0.0;
             self.p[(k, RATE)] = 0.0;
         }
-        self.p[(RATE, RATE)] = prior_k2_per_s2;
+        let old_rate = self.x[RATE];
+        self.p[(RATE, RATE)] = prior_k2_per_s2 + 0.25 * old_rate * old_rate;
     }
 
     /// A voltage-model measurement has been taken since the start.
@@ -395,11 +401,20 @@ mod tests {
     }
 
     /// A magnet heating at 1 K/s, then at none: with the rate forgotten at the change
-    /// the estimate follows the new rate sooner, and the covariance stays a covariance.
+    /// the estimate follows the new rate sooner, also when the prior is a third of the
+    /// old rate (the prior's variance alone: worst error 0.49 of the kept rate's; with
+    /// a quarter of the old rate squared added, 0.37), and the covariance stays a
+    /// covariance.
     #[test]
     fn a_forgotten_rate_is_relearnt_sooner() {
+        for prior_k_per_s in [1.0, 0.3] {
+            forgotten_rate_is_relearnt_sooner(prior_k_per_s);
+        }
+    }
+
+    fn forgotten_rate_is_relearnt_sooner(prior_k_per_s: f64) {
         let noise = ProcessNoise {
-            rate_prior_k_per_s: 1.0,
+            rate_prior_k_per_s: prior_k_per_s,
             ..NOISE
         };
         let run = |forget: bool| {
@@ -428,7 +443,10 @@ mod tests {
         let (rate_k_per_s, kept_c) = run(false);
         let (_, forgotten_c) = run(true);
         assert!(rate_k_per_s > 0.5, "learnt {rate_k_per_s} K/s");
-        assert!(forgotten_c < 0.7 * kept_c, "{forgotten_c} vs {kept_c} °C");
+        assert!(
+            forgotten_c < 0.42 * kept_c,
+            "prior {prior_k_per_s} K/s: {forgotten_c} vs {kept_c} °C"
+        );
     }
 
     #[test]
