@@ -36,13 +36,7 @@ fn motor() -> calibration::options::MotorFile {
 #[test]
 #[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
 fn simulate_calibrate_estimate_meets_the_target() {
-    let names = [
-        "backemf",
-        "staircase-30",
-        "staircase-70",
-        "grid-30",
-        "grid-70",
-    ];
+    let names = Scenario::CALIBRATION_BENCH;
     let recs: Vec<Recording> = names
         .iter()
         .map(|n| pmtemp_sim::simulate(&Scenario::builtin(n).unwrap()).unwrap())
@@ -127,14 +121,7 @@ fn simulate_calibrate_estimate_meets_the_target() {
 #[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
 fn stage_1_keeps_a_flux_bend_only_where_the_data_show_one() {
     let calibrate = |prefix: &str, motor: &calibration::options::MotorFile, bend: f64| {
-        let names = [
-            "backemf",
-            "staircase-30",
-            "staircase-70",
-            "grid-30",
-            "grid-70",
-        ]
-        .map(|n| format!("{prefix}{n}"));
+        let names = Scenario::CALIBRATION_BENCH.map(|n| format!("{prefix}{n}"));
         let recs: Vec<Recording> = names
             .iter()
             .map(|n| {

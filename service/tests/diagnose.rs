@@ -62,13 +62,7 @@ fn model() -> &'static CalibratedModel {
         )
         .unwrap();
         let motor: calibration::options::MotorFile = toml::from_str(&text).unwrap();
-        let names = [
-            "backemf",
-            "staircase-30",
-            "staircase-70",
-            "grid-30",
-            "grid-70",
-        ];
+        let names = Scenario::CALIBRATION_BENCH;
         let recs: Vec<Recording> = std::thread::scope(|s| {
             let handles: Vec<_> = names.iter().map(|n| s.spawn(|| sim(n, ""))).collect();
             handles.into_iter().map(|h| h.join().unwrap()).collect()

@@ -860,6 +860,18 @@ impl Scenario {
         BUILTINS.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
     }
 
+    /// The built-in bench recordings of the paper's calibration (stage 1 back-EMF,
+    /// stages 2-3 staircases and (id, iq) grids at 30 and 70 °C), in the order
+    /// `pmtemp calibrate` is given them; `second-motor-` before each name gives the
+    /// second motor's. `scripts/make-default-tables.sh` lists the same five.
+    pub const CALIBRATION_BENCH: [&'static str; 5] = [
+        "backemf",
+        "staircase-30",
+        "staircase-70",
+        "grid-30",
+        "grid-70",
+    ];
+
     /// Names of the built-in scenarios, in documentation order.
     pub fn builtin_names() -> &'static [&'static str] {
         BUILTIN_NAMES
