@@ -1084,6 +1084,7 @@ impl Estimator {
                 &own_cells
             };
             let look = table.interpolate(cells, id_a, iq_a);
+            let mut extrapolation = look.extrapolated_share;
             if look.out_of_range {
                 if look.speed_excess_rad_s > cfg.speed_axis_tolerance_rad_s
                     || look.current_excess_a > CURRENT_AXIS_TOLERANCE_A
@@ -1092,11 +1093,10 @@ impl Estimator {
                 }
                 result.far_out |= look.speed_excess_rad_s > cfg.speed_range_margin_rad_s
                     || look.current_excess_a > cfg.current_range_margin_a;
-                result.extrapolation = result.extrapolation.max(
-                    look.speed_excess_rad_s / cfg.speed_range_margin_rad_s
-                        + look.current_excess_a / cfg.current_range_margin_a,
-                );
+                extrapolation += look.speed_excess_rad_s / cfg.speed_range_margin_rad_s
+                    + look.current_excess_a / cfg.current_range_margin_a;
             }
+            result.extrapolation = result.extrapolation.max(extrapolation);
             let extension_v = if has_extension {
                 let dead_time_v = if self.extension.needs_dead_time() {
                     dead_time_dvq_v(table, id_a, iq_a, look.dvq_v)
@@ -1160,9 +1160,12 @@ impl Estimator {
                 (b.heaviest, b.value_c, sigma)
             }
         };
-        // The held-out sigma was measured inside the tables; beyond an axis the table is
-        // extrapolated and its error grows with the distance, to twice that sigma at
-        // the margin where the sample stops being used.
+        // The held-out sigma was measured where the tables have data. Between nodes
+        // that calibration filled without a measured point nearby it doubles, and
+        // beyond an axis it grows with the distance, to twice that sigma again at the
+        // margin where the sample stops being used: the second motor's regenerative
+        // braking (iq −110 A at 450-600 rad/s, a third of the weight on such nodes)
+        // reads 2 °C high where the error bar said 0.8 °C.
         let sigma_dvq_v = sigma_dvq_v * (1.0 + eq3.extrapolation);
         out.t_magnet_raw_c = raw_c;
         self.state.table_in_use = table_in_use as u8;

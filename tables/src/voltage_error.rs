@@ -345,6 +345,9 @@ pub struct Lookup {
     pub speed_excess_rad_s: f64,
     /// How far the current lay outside the id or iq axis, the larger of both (0 inside).
     pub current_excess_a: f64,
+    /// Share of the interpolation weight on nodes filled without a measured point
+    /// nearby (`extrapolated`): 0 where every corner was measured, 1 where none was.
+    pub extrapolated_share: f64,
 }
 
 /// A table that fails its invariants.
@@ -638,11 +641,24 @@ impl VoltageErrorTable {
             + w[5] * at(s + q)
             + w[6] * at(s + d)
             + w[7] * at(s + d + q);
+        let filled = |offset: usize| {
+            let extrapolated = self.extrapolated.get(st.base + offset).copied();
+            f64::from(u8::from(extrapolated.unwrap_or(false)))
+        };
+        let extrapolated_share = w[0] * filled(0)
+            + w[1] * filled(q)
+            + w[2] * filled(d)
+            + w[3] * filled(d + q)
+            + w[4] * filled(s)
+            + w[5] * filled(s + q)
+            + w[6] * filled(s + d)
+            + w[7] * filled(s + d + q);
         Lookup {
             dvq_v: self.inverter.dvq_v(id_a, iq_a) + residual_v,
             out_of_range: st.out_of_range,
             speed_excess_rad_s: st.speed_excess_rad_s,
             current_excess_a: st.current_excess_a,
+            extrapolated_share,
         }
     }
 
@@ -846,6 +862,25 @@ mod tests {
         assert_eq!(l.speed_excess_rad_s, 1000.0);
         assert_eq!(l.current_excess_a, 100.0);
         assert!((l.dvq_v - f(1000.0, -200.0, 25.0)).abs() < 1e-12);
+    }
+
+    /// The share of weight on filled-in nodes: 0 at a measured node, 1 at a filled
+    /// one, the trilinear weight between them; a table without node quality (missing
+    /// flags) reads as measured.
+    #[test]
+    fn extrapolated_share_is_the_weight_on_filled_in_nodes() {
+        let mut t = table();
+        let filled = t.index(1, 1, 2);
+        t.extrapolated[filled] = true;
+        let (w, d, q) = (500.0, -100.0, 50.0);
+        assert_eq!(t.lookup(w, d, q).extrapolated_share, 1.0);
+        assert_eq!(t.lookup(w, d, 0.0).extrapolated_share, 0.0);
+        let half = t.lookup(w, d, 25.0).extrapolated_share;
+        assert!((half - 0.5).abs() < 1e-12, "{half}");
+        let quarter = t.lookup(750.0, d, 25.0).extrapolated_share;
+        assert!((quarter - 0.25).abs() < 1e-12, "{quarter}");
+        t.extrapolated.clear();
+        assert_eq!(t.lookup(w, d, q).extrapolated_share, 0.0);
     }
 
     #[test]

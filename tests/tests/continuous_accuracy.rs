@@ -248,14 +248,11 @@ fn a_second_motor_goes_through_the_same_flow() {
         num(&c, "valid_error", "rms_c") <= 1.6,
         "second-motor-cycle: {c}"
     );
-    // 0.85, not the 0.9 this held before calibration fitted the flux's bend (93.7 %,
-    // now 87.3 %): the bend made the tables' held-out sigma smaller, honestly, but this
-    // cycle's error is the light-load inverter error at 377-1050 rad/s that no
-    // candidate models yet (README, "A second motor"); the error bar is too small
-    // there and below the minimum speed after it. Kept as a bound that catches any
-    // further loss, not as a claim that the error bar is right on this motor.
+    // The error bar doubles between table nodes that calibration filled without a
+    // measured point nearby (session 12): 87.3 % → 97.9 %. Before, its regenerative
+    // braking (iq −110 A at 450-600 rad/s) read 2 °C high with a sigma of 0.8 °C.
     assert!(
-        num(&c, "uncertainty", "within_2_sigma") >= 0.85,
+        num(&c, "uncertainty", "within_2_sigma") >= 0.95,
         "second-motor-cycle: {c}"
     );
     assert!(
