@@ -650,6 +650,9 @@ pub struct Estimator {
     shares_first_grid: [bool; MAX_TABLES],
     /// Per table: `sigma_v`.
     sigma_v: [f64; MAX_TABLES],
+    /// Per table: its `filled_mask`; table 0's also holds those of the tables that
+    /// share its grid (theirs stay empty), so that one weighting serves them all.
+    filled_masks: [Vec<f64>; MAX_TABLES],
     /// `1/(Φn β)` per parameter set, so that a step divides only by ωe.
     inv_flux_beta: [f64; PARAMETER_SET_COUNT],
     /// Parameter sigmas per set.
@@ -705,9 +708,18 @@ impl Estimator {
         }
         let mut shares_first_grid = [false; MAX_TABLES];
         let mut sigma_v = [0.0; MAX_TABLES];
+        let mut filled_masks: [Vec<f64>; MAX_TABLES] = Default::default();
         for (k, table) in model.tables.iter().enumerate().take(MAX_TABLES) {
             shares_first_grid[k] = k > 0 && model.tables[0].same_grid(table);
             sigma_v[k] = table.sigma_v;
+            let mask = table.filled_mask();
+            if shares_first_grid[k] {
+                for (first, own) in filled_masks[0].iter_mut().zip(mask) {
+                    *first = first.max(own);
+                }
+            } else {
+                filled_masks[k] = mask;
+            }
         }
         let mut sigma_pct = [ParameterSigma::ZERO; PARAMETER_SET_COUNT];
         for (index, slot) in sigma_pct.iter_mut().enumerate() {
@@ -756,6 +768,7 @@ impl Estimator {
             calibration_temps_c,
             shares_first_grid,
             sigma_v,
+            filled_masks,
             inv_flux_beta,
             sigma_pct,
             current_limit_a: config.max_abs_current_a.min(f64::MAX),
@@ -1084,7 +1097,11 @@ impl Estimator {
                 &own_cells
             };
             let look = table.interpolate(cells, id_a, iq_a);
-            let mut extrapolation = look.extrapolated_share;
+            let mut extrapolation = if self.shares_first_grid[k] {
+                0.0
+            } else {
+                cells.weighted(&self.filled_masks[k])
+            };
             if look.out_of_range {
                 if look.speed_excess_rad_s > cfg.speed_axis_tolerance_rad_s
                     || look.current_excess_a > CURRENT_AXIS_TOLERANCE_A

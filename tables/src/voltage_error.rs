@@ -345,9 +345,6 @@ pub struct Lookup {
     pub speed_excess_rad_s: f64,
     /// How far the current lay outside the id or iq axis, the larger of both (0 inside).
     pub current_excess_a: f64,
-    /// Share of the interpolation weight on nodes filled without a measured point
-    /// nearby (`extrapolated`): 0 where every corner was measured, 1 where none was.
-    pub extrapolated_share: f64,
 }
 
 /// A table that fails its invariants.
@@ -626,40 +623,21 @@ impl VoltageErrorTable {
     /// Trilinear residual at a stencil plus the inverter model at (id, iq).
     #[inline]
     pub(crate) fn interpolate(&self, st: &Stencil, id_a: f64, iq_a: f64) -> Lookup {
-        let at = |offset: usize| {
-            self.residual_v
-                .get(st.base + offset)
-                .copied()
-                .unwrap_or(0.0)
-        };
-        let (q, d, s, w) = (st.step_q, st.step_d, st.step_s, &st.weights);
-        let residual_v = w[0] * at(0)
-            + w[1] * at(q)
-            + w[2] * at(d)
-            + w[3] * at(d + q)
-            + w[4] * at(s)
-            + w[5] * at(s + q)
-            + w[6] * at(s + d)
-            + w[7] * at(s + d + q);
-        let filled = |offset: usize| {
-            let extrapolated = self.extrapolated.get(st.base + offset).copied();
-            f64::from(u8::from(extrapolated.unwrap_or(false)))
-        };
-        let extrapolated_share = w[0] * filled(0)
-            + w[1] * filled(q)
-            + w[2] * filled(d)
-            + w[3] * filled(d + q)
-            + w[4] * filled(s)
-            + w[5] * filled(s + q)
-            + w[6] * filled(s + d)
-            + w[7] * filled(s + d + q);
         Lookup {
-            dvq_v: self.inverter.dvq_v(id_a, iq_a) + residual_v,
+            dvq_v: self.inverter.dvq_v(id_a, iq_a) + st.weighted(&self.residual_v),
             out_of_range: st.out_of_range,
             speed_excess_rad_s: st.speed_excess_rad_s,
             current_excess_a: st.current_excess_a,
-            extrapolated_share,
         }
+    }
+
+    /// Per node 1 where calibration filled it without a measured point nearby
+    /// (`extrapolated`), else 0 (also for a table without node quality); weighted by a
+    /// [`Stencil`], the share of a point's value that rests on no data.
+    pub fn filled_mask(&self) -> Vec<f64> {
+        (0..self.node_count())
+            .map(|i| f64::from(u8::from(self.extrapolated.get(i).copied().unwrap_or(false))))
+            .collect()
     }
 
     /// Both tables have identical axes (so a point falls in the same cells of both).
@@ -683,6 +661,24 @@ pub(crate) struct Stencil {
     out_of_range: bool,
     speed_excess_rad_s: f64,
     current_excess_a: f64,
+}
+
+impl Stencil {
+    /// Trilinear interpolation of per-node `values` (row-major like the table's); a
+    /// missing value reads as 0.
+    #[inline(always)]
+    pub(crate) fn weighted(&self, values: &[f64]) -> f64 {
+        let at = |offset: usize| values.get(self.base + offset).copied().unwrap_or(0.0);
+        let (q, d, s, w) = (self.step_q, self.step_d, self.step_s, &self.weights);
+        w[0] * at(0)
+            + w[1] * at(q)
+            + w[2] * at(d)
+            + w[3] * at(d + q)
+            + w[4] * at(s)
+            + w[5] * at(s + q)
+            + w[6] * at(s + d)
+            + w[7] * at(s + d + q)
+    }
 }
 
 #[cfg(test)]
@@ -868,19 +864,18 @@ mod tests {
     /// one, the trilinear weight between them; a table without node quality (missing
     /// flags) reads as measured.
     #[test]
-    fn extrapolated_share_is_the_weight_on_filled_in_nodes() {
+    fn filled_share_is_the_weight_on_filled_in_nodes() {
         let mut t = table();
         let filled = t.index(1, 1, 2);
         t.extrapolated[filled] = true;
-        let (w, d, q) = (500.0, -100.0, 50.0);
-        assert_eq!(t.lookup(w, d, q).extrapolated_share, 1.0);
-        assert_eq!(t.lookup(w, d, 0.0).extrapolated_share, 0.0);
-        let half = t.lookup(w, d, 25.0).extrapolated_share;
-        assert!((half - 0.5).abs() < 1e-12, "{half}");
-        let quarter = t.lookup(750.0, d, 25.0).extrapolated_share;
-        assert!((quarter - 0.25).abs() < 1e-12, "{quarter}");
+        let share = |t: &VoltageErrorTable, w, d, q| t.locate(w, d, q).weighted(&t.filled_mask());
+        let (w, d) = (500.0, -100.0);
+        assert_eq!(share(&t, w, d, 50.0), 1.0);
+        assert_eq!(share(&t, w, d, 0.0), 0.0);
+        assert!((share(&t, w, d, 25.0) - 0.5).abs() < 1e-12);
+        assert!((share(&t, 750.0, d, 25.0) - 0.25).abs() < 1e-12);
         t.extrapolated.clear();
-        assert_eq!(t.lookup(w, d, q).extrapolated_share, 0.0);
+        assert_eq!(share(&t, w, d, 50.0), 0.0);
     }
 
     #[test]
