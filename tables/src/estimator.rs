@@ -84,9 +84,11 @@
 //! * `uncertainty_c`: one sigma. The voltage model's systematic part is the
 //!   sensitivity of eq. (3) at the operating point times the model's sigmas (the
 //!   table's `sigma_v` — cross-validated by calibration, raised by `pmtemp diagnose` to
-//!   the error held out on other recordings — weighted in blend mode and, beyond an
-//!   axis, grown with the extrapolation distance to twice its value at the range
-//!   margin; and the parameter set's `parameter_sigma_pct`) in quadrature. With fusion
+//!   the error held out on other recordings — weighted in blend mode, doubled between
+//!   nodes that calibration filled without data (by the share of the interpolation
+//!   weight on them) and, beyond an axis, grown with the extrapolation distance by as
+//!   much again at the range margin; and the parameter set's `parameter_sigma_pct`) in
+//!   quadrature. With fusion
 //!   it is the filter's variance of Tm, which holds that systematic part as it was
 //!   weighted into the estimate, plus the observed lag in quadrature; it grows while
 //!   the thermal model predicts alone. Without fusion the systematic part is
