@@ -632,8 +632,8 @@ impl VoltageErrorTable {
     }
 
     /// Per node 1 where calibration filled it without a measured point nearby
-    /// (`extrapolated`), else 0 (also for a table without node quality); weighted by a
-    /// [`Stencil`], the share of a point's value that rests on no data.
+    /// (`extrapolated`), else 0 (also for a table without node quality); weighted like
+    /// the residual at a point, the share of its value that rests on no data.
     pub fn filled_mask(&self) -> Vec<f64> {
         (0..self.node_count())
             .map(|i| f64::from(u8::from(self.extrapolated.get(i).copied().unwrap_or(false))))
