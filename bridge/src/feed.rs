@@ -11,8 +11,7 @@
 use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
-use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
-use pmtemp_shared::{DriveStatus, ServiceNames, TemperatureEstimate, qos};
+use pmtemp_shared::{DriveStatus, ServiceNames, ServicePayload, TemperatureEstimate, qos};
 use std::time::{Duration, Instant};
 
 /// The bridge wants the newest value each poll, nothing older (the daemon overwrites the
@@ -23,12 +22,12 @@ const SUBSCRIBER_BUFFER: usize = 1;
 const REOPEN_INTERVAL: Duration = Duration::from_millis(200);
 
 type Port<T> = (
-    PubSubFactory<ipc::Service, T, ()>,
+    pmtemp_shared::PubSubFactory<T>,
     Subscriber<ipc::Service, T, ()>,
 );
 
 /// One observer service of one drive.
-pub struct Feed<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> {
+pub struct Feed<T: ServicePayload + ?Sized> {
     name: ServiceName,
     history: usize,
     port: Option<Port<T>>,
@@ -41,7 +40,7 @@ pub struct Feed<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> {
     pub error: Option<String>,
 }
 
-impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
+impl<T: ServicePayload + ?Sized> Feed<T> {
     pub fn new(name: &str, history: usize) -> anyhow::Result<Self> {
         Ok(Self {
             name: ServiceName::new(name)
@@ -58,7 +57,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
     /// The newest sample that arrived since the last call, if any. Opens the service when
     /// it appears and lets go of one nobody publishes on (so that a daemon that creates
     /// it anew is found).
-    pub fn newest(&mut self, node: &Node<ipc::Service>, now: Instant) -> Option<T> {
+    pub fn newest(&mut self, node: &Node<ipc::Service>, now: Instant) -> Option<T::Message> {
         if self.port.is_none() {
             if now < self.next_open {
                 return None;
@@ -71,17 +70,13 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
             self.present = false;
             return None;
         };
-        let mut newest = None;
-        loop {
-            match sub.receive() {
-                Ok(Some(sample)) => newest = Some(*sample.payload()),
-                Ok(None) => break,
-                Err(e) => {
-                    self.error = Some(format!("receive on {}: {e:?}", self.name.as_str()));
-                    break;
-                }
+        let newest = match T::drain_newest(sub) {
+            Ok(newest) => newest,
+            Err(e) => {
+                self.error = Some(format!("receive on {}: {e:?}", self.name.as_str()));
+                None
             }
-        }
+        };
         // The publisher count is read at most once per reopen interval, and only while
         // nothing arrives.
         if newest.is_some() {
@@ -108,7 +103,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
     /// blanket delete of shared memory would pull the services from under the daemon.
     fn subscribe(
         &self,
-        factory: &PubSubFactory<ipc::Service, T, ()>,
+        factory: &pmtemp_shared::PubSubFactory<T>,
     ) -> Result<Subscriber<ipc::Service, T, ()>, SubscriberCreateError> {
         let create = || {
             factory
@@ -135,13 +130,12 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
     }
 
     fn open(&mut self, node: &Node<ipc::Service>) {
-        match node
+        let builder = node
             .service_builder(&self.name)
             .publish_subscribe::<T>()
             .history_size(self.history)
-            .enable_safe_overflow(true)
-            .open()
-        {
+            .enable_safe_overflow(true);
+        match T::open(builder) {
             Ok(factory) => match self.subscribe(&factory) {
                 Ok(sub) => {
                     self.present = factory.dynamic_config().number_of_publishers() > 0;
@@ -182,7 +176,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
 
 /// Both observer services of one drive.
 pub struct DriveFeeds {
-    pub estimates: Feed<TemperatureEstimate>,
+    pub estimates: Feed<[TemperatureEstimate]>,
     pub status: Feed<DriveStatus>,
 }
 

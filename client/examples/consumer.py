@@ -31,7 +31,7 @@ import time
 
 import iceoryx2 as iox2
 
-LAYOUT_VERSION = 1
+LAYOUT_VERSION = 2
 MAX_TABLES = 4
 STATUS_TEXT_LEN = 96
 FLAG_VALID = 1 << 0
@@ -157,7 +157,8 @@ def main() -> int:
         # settings). Absent services: the daemon is not up yet; wait for it.
         estimates = estimates or open_service(
             node.service_builder(iox2.ServiceName.new(base + "/estimates"))
-            .publish_subscribe(TemperatureEstimate)
+            # Slices: each holds what one wake-up of the daemon produced, newest last.
+            .publish_subscribe(iox2.Slice[TemperatureEstimate])
             .history_size(1)
             .enable_safe_overflow(True),
             base + "/estimates",
@@ -199,9 +200,12 @@ def main() -> int:
             sample = sub.receive()
             if sample is None:
                 break
-            e = TemperatureEstimate.from_buffer_copy(sample.payload().contents)
+            estimates_in_slice = sample.payload()
+            n = estimates_in_slice.number_of_elements
+            # Copy out before the sample is released: the slice points into shared memory.
+            e = TemperatureEstimate.from_buffer_copy(estimates_in_slice[n - 1]) if n else None
             sample.delete()
-            if e.drive_id == args.drive:
+            if e is not None and e.drive_id == args.drive:
                 newest = e
         if newest is not None and seen < args.count:
             kind, age = classify(newest, monotonic_ns(), max_age_ns)

@@ -33,7 +33,7 @@ fn main() {
         .unwrap();
     let est = node
         .service_builder(&ServiceName::new(&names.estimates).unwrap())
-        .publish_subscribe::<TemperatureEstimate>()
+        .publish_subscribe::<[TemperatureEstimate]>()
         .enable_safe_overflow(true)
         .max_publishers(qos::ESTIMATE_MAX_PUBLISHERS)
         .max_subscribers(qos::ESTIMATE_MAX_SUBSCRIBERS)
@@ -88,7 +88,7 @@ fn main() {
             let f = t("open estimates", || {
                 cnode
                     .service_builder(&name)
-                    .publish_subscribe::<TemperatureEstimate>()
+                    .publish_subscribe::<[TemperatureEstimate]>()
                     .history_size(1)
                     .enable_safe_overflow(true)
                     .open()

@@ -31,7 +31,7 @@ extern "C" {
 #endif
 
 /* Message layout version this header describes (pmtemp_shared::LAYOUT_VERSION). */
-#define PMTEMP_LAYOUT_VERSION 1u
+#define PMTEMP_LAYOUT_VERSION 2u
 #define PMTEMP_MAX_TABLES 4
 
 /* Reading kinds: pmtemp_reading.kind and the non-negative returns of _latest/_wait_next. */

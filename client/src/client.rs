@@ -294,14 +294,14 @@ pub struct ClientStats {
     pub late_wakeups: u64,
 }
 
-type EstimateFactory = publish_subscribe::PortFactory<ipc::Service, TemperatureEstimate, ()>;
+type EstimateFactory = publish_subscribe::PortFactory<ipc::Service, [TemperatureEstimate], ()>;
 type StatusFactory = publish_subscribe::PortFactory<ipc::Service, DriveStatus, ()>;
 
 /// The opened services of one drive. Ports keep their service alive on their own, so the
 /// field order does not matter for dropping.
 struct Ports {
     estimates: EstimateFactory,
-    estimate_sub: Subscriber<ipc::Service, TemperatureEstimate, ()>,
+    estimate_sub: Subscriber<ipc::Service, [TemperatureEstimate], ()>,
     _events: event::PortFactory<ipc::Service>,
     listener: Listener<ipc::Service>,
     _status: StatusFactory,
@@ -342,6 +342,37 @@ struct Held {
     newest_rx_ns: Option<u64>,
     status: Option<DriveStatus>,
     stats: ClientStats,
+}
+
+impl Held {
+    /// Takes `est` as the newest estimate unless it belongs to another drive or is not
+    /// newer than the one held; returns whether it was taken.
+    fn accept(&mut self, est: &TemperatureEstimate, drive_id: u32, now_ns: u64) -> bool {
+        if est.drive_id != drive_id {
+            self.stats.wrong_drive += 1;
+            return false;
+        }
+        if let Some(prev) = &self.newest {
+            // Monotonic timestamps order estimates across daemon restarts, where
+            // sequence numbers start over; an equal one is the same estimate again.
+            // A held timestamp from the future is a fault and must not block newer
+            // estimates forever.
+            let prev_trusted = prev.publish_timestamp_ns <= now_ns;
+            if prev_trusted && est.publish_timestamp_ns <= prev.publish_timestamp_ns {
+                self.stats.out_of_order += 1;
+                return false;
+            }
+            // Saturating: sequence numbers come from another process.
+            self.stats.skipped = self
+                .stats
+                .skipped
+                .saturating_add(est.sequence.saturating_sub(prev.sequence).saturating_sub(1));
+        }
+        self.newest = Some(*est);
+        self.newest_rx_ns = Some(now_ns);
+        self.stats.received += 1;
+        true
+    }
 }
 
 /// Subscription to one drive's estimates and status.
@@ -704,46 +735,26 @@ impl Client {
         Reading::classify(self.held.newest.as_ref(), now_ns, self.max_age, present)
     }
 
-    /// Copies every pending estimate out; returns how many were accepted.
+    /// Copies every pending estimate out (each slice holds one wake-up of the daemon,
+    /// oldest first); returns how many were accepted.
     fn drain_estimates(&mut self, now_ns: u64) -> usize {
         let Some(p) = &self.ports else {
             return 0;
         };
-        let held = &mut self.held;
         let mut accepted = 0;
         loop {
-            let est = match p.estimate_sub.receive() {
-                Ok(Some(sample)) => *sample.payload(),
+            match p.estimate_sub.receive() {
+                Ok(Some(slice)) => {
+                    for est in slice.payload() {
+                        accepted += usize::from(self.held.accept(est, self.drive_id, now_ns));
+                    }
+                }
                 Ok(None) => break,
                 Err(_) => {
-                    held.stats.ipc_errors += 1;
+                    self.held.stats.ipc_errors += 1;
                     break;
                 }
-            };
-            if est.drive_id != self.drive_id {
-                held.stats.wrong_drive += 1;
-                continue;
             }
-            if let Some(prev) = &held.newest {
-                // Monotonic timestamps order estimates across daemon restarts, where
-                // sequence numbers start over; an equal one is the same estimate again.
-                // A held timestamp from the future is a fault and must not block newer
-                // estimates forever.
-                let prev_trusted = prev.publish_timestamp_ns <= now_ns;
-                if prev_trusted && est.publish_timestamp_ns <= prev.publish_timestamp_ns {
-                    held.stats.out_of_order += 1;
-                    continue;
-                }
-                // Saturating: sequence numbers come from another process.
-                held.stats.skipped = held
-                    .stats
-                    .skipped
-                    .saturating_add(est.sequence.saturating_sub(prev.sequence).saturating_sub(1));
-            }
-            held.newest = Some(est);
-            held.newest_rx_ns = Some(now_ns);
-            held.stats.received += 1;
-            accepted += 1;
         }
         accepted
     }
@@ -1004,7 +1015,7 @@ impl Client {
         let estimates = match self
             .node
             .service_builder(&self.names.estimates)
-            .publish_subscribe::<TemperatureEstimate>()
+            .publish_subscribe::<[TemperatureEstimate]>()
             .history_size(qos::ESTIMATE_HISTORY)
             .enable_safe_overflow(true)
             .open()
@@ -1186,7 +1197,7 @@ impl Client {
 
 /// The nodes of a service's subscribers (one entry per subscriber), and the service's
 /// limit.
-fn subscriber_nodes<T: std::fmt::Debug + ZeroCopySend>(
+fn subscriber_nodes<T: std::fmt::Debug + IceoryxSend + ?Sized>(
     factory: &publish_subscribe::PortFactory<ipc::Service, T, ()>,
 ) -> (Vec<iceoryx2::identifiers::UniqueNodeId>, usize) {
     let mut nodes = Vec::new();

@@ -11,7 +11,7 @@ mod common;
 
 use common::{FakeDaemon, unique_namespace};
 use iceoryx2::prelude::*;
-use iceoryx2::service::static_config::message_type_details::TypeDetail;
+use iceoryx2::service::static_config::message_type_details::{TypeDetail, TypeVariant};
 use pmtemp_shared::{
     DriveStatus, InverterSample, LAYOUT_VERSION, ServiceNames, TemperatureEstimate, flags, qos,
 };
@@ -254,7 +254,7 @@ fn generate() -> String {
         .unwrap();
     let est = node
         .service_builder(&ServiceName::new(&names.estimates).unwrap())
-        .publish_subscribe::<TemperatureEstimate>()
+        .publish_subscribe::<[TemperatureEstimate]>()
         .open()
         .unwrap();
     let status = node
@@ -269,7 +269,7 @@ fn generate() -> String {
         .unwrap();
     let observer_est = node
         .service_builder(&ServiceName::new(&names.observer_estimates).unwrap())
-        .publish_subscribe::<TemperatureEstimate>()
+        .publish_subscribe::<[TemperatureEstimate]>()
         .open()
         .unwrap();
     let observer_status = node
@@ -306,11 +306,15 @@ fn generate() -> String {
         (&names.observer_status, observer_status.static_config()),
     ] {
         let d = sc.message_type_details();
+        let payload = match d.payload.variant() {
+            TypeVariant::Dynamic => format!("slice of {}", type_detail(&d.payload)),
+            TypeVariant::FixedSize => type_detail(&d.payload),
+        };
         writeln!(
             out,
             "| `{}` | publish-subscribe | {} | {} | {} | {} | {} | {} | {} | {} |",
             generic(name),
-            type_detail(&d.payload),
+            payload,
             type_detail(&d.user_header),
             sc.history_size(),
             sc.subscriber_max_buffer_size(),

@@ -416,7 +416,7 @@ fn run_pipeline(
     let estimate_svc = ipc::estimate_service(&node, &names.estimates)?;
     let status_svc = ipc::status_service(&node, &names.status)?;
     let samples = ipc::sample_subscriber(&sample_svc)?;
-    let estimates = ipc::estimate_subscriber(&estimate_svc)?;
+    let mut estimates = ipc::EstimateReader::new(ipc::estimate_subscriber(&estimate_svc)?);
     let status = ipc::status_subscriber(&status_svc)?;
 
     let mut daemon = spawn(
@@ -562,9 +562,7 @@ fn run_pipeline(
             }
             truth.push(&smp);
         }
-        while let Some(x) = estimates.receive().ok().flatten() {
-            let e = *x.payload();
-            drop(x);
+        while let Some(e) = estimates.receive().ok().flatten() {
             received_estimates += 1;
             if e.is_valid() {
                 stats.valid += 1;

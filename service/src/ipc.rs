@@ -29,8 +29,11 @@ pub type Svc = ipc::Service;
 
 pub type SamplePublisher = Publisher<Svc, InverterSample, ()>;
 pub type SampleSubscriber = Subscriber<Svc, InverterSample, ()>;
-pub type EstimatePublisher = Publisher<Svc, TemperatureEstimate, ()>;
-pub type EstimateSubscriber = Subscriber<Svc, TemperatureEstimate, ()>;
+/// Estimates travel as slices: what one wake-up produced for a drive, oldest first
+/// ([`qos::ESTIMATE_SLICE_MAX`]).
+pub type EstimatePublisher = Publisher<Svc, [TemperatureEstimate], ()>;
+pub type EstimateSubscriber = Subscriber<Svc, [TemperatureEstimate], ()>;
+pub type EstimateFactory = PubSubFactory<Svc, [TemperatureEstimate], ()>;
 pub type StatusPublisher = Publisher<Svc, DriveStatus, ()>;
 pub type StatusSubscriber = Subscriber<Svc, DriveStatus, ()>;
 pub type EventNotifier = Notifier<Svc>;
@@ -203,12 +206,9 @@ pub fn sample_service(
 }
 
 /// Opens (or creates) the estimate service of a drive.
-pub fn estimate_service(
-    node: &Node<Svc>,
-    name: &str,
-) -> Result<PubSubFactory<Svc, TemperatureEstimate, ()>> {
+pub fn estimate_service(node: &Node<Svc>, name: &str) -> Result<EstimateFactory> {
     node.service_builder(&service_name(name)?)
-        .publish_subscribe::<TemperatureEstimate>()
+        .publish_subscribe::<[TemperatureEstimate]>()
         .enable_safe_overflow(true)
         .max_publishers(qos::ESTIMATE_MAX_PUBLISHERS)
         .max_subscribers(qos::ESTIMATE_MAX_SUBSCRIBERS)
@@ -441,23 +441,63 @@ pub fn sample_subscriber(
         .context("cannot create a sample subscriber (too many subscribers?)")
 }
 
-pub fn estimate_publisher(
-    factory: &PubSubFactory<Svc, TemperatureEstimate, ()>,
-) -> Result<EstimatePublisher> {
+pub fn estimate_publisher(factory: &EstimateFactory) -> Result<EstimatePublisher> {
     factory
         .publisher_builder()
+        .initial_max_slice_len(qos::ESTIMATE_SLICE_MAX)
         .create()
         .context("cannot create the estimate publisher (is another daemon serving this drive?)")
 }
 
-pub fn estimate_subscriber(
-    factory: &PubSubFactory<Svc, TemperatureEstimate, ()>,
-) -> Result<EstimateSubscriber> {
+pub fn estimate_subscriber(factory: &EstimateFactory) -> Result<EstimateSubscriber> {
     factory
         .subscriber_builder()
         .buffer_size(qos::ESTIMATE_BUFFER)
         .create()
         .context("cannot create an estimate subscriber (too many subscribers?)")
+}
+
+/// Takes the estimates of an [`EstimateSubscriber`] one by one, in order, across the
+/// slices they arrive in. Holds at most one received slice (one borrowed sample).
+pub struct EstimateReader {
+    subscriber: EstimateSubscriber,
+    slice: Option<iceoryx2::sample::Sample<Svc, [TemperatureEstimate], ()>>,
+    next: usize,
+}
+
+impl EstimateReader {
+    pub fn new(subscriber: EstimateSubscriber) -> Self {
+        Self {
+            subscriber,
+            slice: None,
+            next: 0,
+        }
+    }
+
+    /// The next estimate, or `None` when none is waiting.
+    pub fn receive(&mut self) -> Result<Option<TemperatureEstimate>> {
+        loop {
+            if let Some(s) = &self.slice {
+                if let Some(&e) = s.payload().get(self.next) {
+                    self.next += 1;
+                    return Ok(Some(e));
+                }
+                self.slice = None;
+            }
+            match self.subscriber.receive() {
+                Ok(Some(s)) => {
+                    self.slice = Some(s);
+                    self.next = 0;
+                }
+                Ok(None) => return Ok(None),
+                Err(e) => anyhow::bail!("cannot receive estimates: {e:?}"),
+            }
+        }
+    }
+
+    pub fn subscriber(&self) -> &EstimateSubscriber {
+        &self.subscriber
+    }
 }
 
 pub fn status_publisher(factory: &PubSubFactory<Svc, DriveStatus, ()>) -> Result<StatusPublisher> {
@@ -500,6 +540,20 @@ pub fn publish<T: std::fmt::Debug + ZeroCopySend + Copy>(
         .loan_uninit()
         .context("cannot loan a shared-memory slot")?;
     slot.write_payload(value)
+        .send()
+        .context("cannot send a sample")?;
+    Ok(())
+}
+
+/// Publishes `values` (at most [`qos::ESTIMATE_SLICE_MAX`]) as one slice.
+pub fn publish_slice<T: std::fmt::Debug + ZeroCopySend + Copy>(
+    publisher: &Publisher<Svc, [T], ()>,
+    values: &[T],
+) -> Result<()> {
+    let slot = publisher
+        .loan_slice_uninit(values.len())
+        .context("cannot loan a shared-memory slot")?;
+    slot.write_from_slice(values)
         .send()
         .context("cannot send a sample")?;
     Ok(())

@@ -16,8 +16,9 @@ use anyhow::Context;
 use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
-use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
-use pmtemp_shared::{DriveState, DriveStatus, ServiceNames, TemperatureEstimate, flags};
+use pmtemp_shared::{
+    DriveState, DriveStatus, ServiceNames, ServicePayload, TemperatureEstimate, flags,
+};
 use std::fmt::Write as _;
 use std::io::{IsTerminal, Write};
 use std::time::{Duration, Instant};
@@ -47,19 +48,19 @@ fn flag_names(bits: u32) -> String {
 }
 
 type OpenFeed<T> = (
-    PubSubFactory<ipc::Service, T, ()>,
+    pmtemp_shared::PubSubFactory<T>,
     Subscriber<ipc::Service, T, ()>,
 );
 
 /// One publish-subscribe service opened for reading, or why not.
-struct Feed<T: std::fmt::Debug + ZeroCopySend + 'static> {
+struct Feed<T: ServicePayload + ?Sized> {
     name: ServiceName,
     port: Option<OpenFeed<T>>,
-    newest: Option<T>,
+    newest: Option<T::Message>,
     error: Option<String>,
 }
 
-impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
+impl<T: ServicePayload + ?Sized> Feed<T> {
     fn new(name: &str) -> anyhow::Result<Self> {
         Ok(Self {
             name: ServiceName::new(name)
@@ -74,11 +75,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
     /// something new arrived.
     fn poll(&mut self, node: &Node<ipc::Service>) -> bool {
         if self.port.is_none() {
-            match node
-                .service_builder(&self.name)
-                .publish_subscribe::<T>()
-                .open()
-            {
+            match T::open(node.service_builder(&self.name).publish_subscribe::<T>()) {
                 Ok(factory) => match factory.subscriber_builder().create() {
                     Ok(sub) => {
                         self.port = Some((factory, sub));
@@ -113,11 +110,18 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
         let Some((factory, sub)) = &self.port else {
             return false;
         };
-        let mut got = false;
-        while let Ok(Some(sample)) = sub.receive() {
-            self.newest = Some(*sample.payload());
-            got = true;
-        }
+        let got = match T::drain_newest(sub) {
+            Ok(Some(m)) => {
+                self.newest = Some(m);
+                self.error = None;
+                true
+            }
+            Ok(None) => false,
+            Err(e) => {
+                self.error = Some(format!("cannot receive: {e:?}"));
+                false
+            }
+        };
         if !got && factory.dynamic_config().number_of_publishers() == 0 {
             // Nobody publishes: let go so that a daemon that recreates the service is
             // found on the next poll.
@@ -129,7 +133,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Feed<T> {
 
 struct DriveView {
     drive_id: u32,
-    estimates: Feed<TemperatureEstimate>,
+    estimates: Feed<[TemperatureEstimate]>,
     status: Feed<DriveStatus>,
 }
 

@@ -24,8 +24,10 @@ pub mod wake;
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
-/// Bumped whenever any layout in this crate changes; part of every iceoryx2 type name.
-pub const LAYOUT_VERSION: u32 = 1;
+/// Bumped whenever any layout in this crate changes, or the shape of a service's payload
+/// (2: `estimates` carries slices of [`TemperatureEstimate`]); part of every iceoryx2 type
+/// name.
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// Number of spare auxiliary channels in [`InverterSample`]. The daemon maps them to
 /// named recording channels through its configuration.
@@ -60,7 +62,7 @@ pub mod channel {
 /// One inverter state sample, published by the producer at the control rate.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
-#[type_name("pmtemp::InverterSample.v1")]
+#[type_name("pmtemp::InverterSample.v2")]
 pub struct InverterSample {
     pub drive_id: u32,
     /// Bit set of [`channel`] flags saying which optional channels hold data.
@@ -178,7 +180,7 @@ pub enum SelectionMode {
 /// One magnet temperature estimate, published by the estimator daemon.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
-#[type_name("pmtemp::TemperatureEstimate.v1")]
+#[type_name("pmtemp::TemperatureEstimate.v2")]
 pub struct TemperatureEstimate {
     pub drive_id: u32,
     /// Bit set of [`flags`].
@@ -237,7 +239,7 @@ pub const STATUS_TEXT_LEN: usize = 96;
 /// Low-rate health report of one drive, published by the daemon.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ZeroCopySend)]
-#[type_name("pmtemp::DriveStatus.v1")]
+#[type_name("pmtemp::DriveStatus.v2")]
 pub struct DriveStatus {
     pub drive_id: u32,
     /// A [`DriveState`] as `u8`.
@@ -345,6 +347,68 @@ const _: () = {
     );
 };
 
+/// The payload type of a pmtemp publish-subscribe service, for code that reads several
+/// of them alike (`pmtemp watch`, bridges): a status travels alone, estimates as slices
+/// of up to [`qos::ESTIMATE_SLICE_MAX`], oldest first.
+pub trait ServicePayload:
+    core::fmt::Debug + ZeroCopySend + iceoryx2::prelude::IceoryxSend + 'static
+{
+    /// One message.
+    type Message: Copy;
+    /// Receives everything waiting on `subscriber`: the newest message, if any arrived.
+    fn drain_newest(
+        subscriber: &PubSubSubscriber<Self>,
+    ) -> Result<Option<Self::Message>, ReceiveError>;
+    /// Opens the service `builder` describes (iceoryx2 has one `open` for sized payloads
+    /// and another for slices).
+    fn open(builder: PubSubBuilder<Self>) -> Result<PubSubFactory<Self>, PubSubOpenError>;
+}
+
+/// Builder of a pmtemp publish-subscribe service carrying `P`.
+pub type PubSubBuilder<P> =
+    iceoryx2::service::builder::publish_subscribe::Builder<P, (), iceoryx2::service::ipc::Service>;
+/// An opened pmtemp publish-subscribe service carrying `P`.
+pub type PubSubFactory<P> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    iceoryx2::service::ipc::Service,
+    P,
+    (),
+>;
+/// A subscriber of a pmtemp publish-subscribe service carrying `P`.
+pub type PubSubSubscriber<P> =
+    iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, P, ()>;
+pub use iceoryx2::port::ReceiveError;
+pub use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as PubSubOpenError;
+
+impl ServicePayload for DriveStatus {
+    type Message = DriveStatus;
+    fn drain_newest(subscriber: &PubSubSubscriber<Self>) -> Result<Option<Self>, ReceiveError> {
+        let mut newest = None;
+        while let Some(s) = subscriber.receive()? {
+            newest = Some(*s.payload());
+        }
+        Ok(newest)
+    }
+    fn open(builder: PubSubBuilder<Self>) -> Result<PubSubFactory<Self>, PubSubOpenError> {
+        builder.open()
+    }
+}
+
+impl ServicePayload for [TemperatureEstimate] {
+    type Message = TemperatureEstimate;
+    fn drain_newest(
+        subscriber: &PubSubSubscriber<Self>,
+    ) -> Result<Option<TemperatureEstimate>, ReceiveError> {
+        let mut newest = None;
+        while let Some(s) = subscriber.receive()? {
+            newest = s.payload().last().copied().or(newest);
+        }
+        Ok(newest)
+    }
+    fn open(builder: PubSubBuilder<Self>) -> Result<PubSubFactory<Self>, PubSubOpenError> {
+        builder.open()
+    }
+}
+
 /// iceoryx2 service names of one drive.
 ///
 /// `namespace` separates installations (and parallel test runs) on one machine; the
@@ -415,11 +479,19 @@ pub mod qos {
     /// preallocates its share of the publisher's pool (about 0.4 MB per estimates slot).
     pub const MAX_CLIENTS_LIMIT: usize = 64;
     pub const MAX_OBSERVERS_LIMIT: usize = 16;
-    /// Estimates a subscriber that wants every one of them (a recorder, `pmtemp
-    /// loadtest`) may fall behind by: 205 ms at 20 kHz, for the same stalls as
+    /// Slices of estimates (see [`ESTIMATE_SLICE_MAX`]) a subscriber that wants every
+    /// estimate (a recorder, `pmtemp loadtest`) may fall behind by: at least 205 ms at
+    /// 20 kHz (one estimate per slice, event-driven), for the same stalls as
     /// [`SAMPLE_BUFFER`]. Protection clients ask for a buffer of a few (they want the
-    /// newest), so this only sizes the publisher's preallocated pool (about 10 MB).
+    /// newest), so this only sizes the publisher's preallocated pool; shared memory is
+    /// only taken for the slots that are used.
     pub const ESTIMATE_BUFFER: usize = 4096;
+    /// Most estimates of one drive in one iceoryx2 sample. The daemon publishes what one
+    /// wake-up produced for a drive as one slice (split after this many): a loan and send
+    /// cost about a third of the daemon's CPU per estimate at 16 drives, and the 250 µs
+    /// timer produces 5 estimates per drive per wake-up at 20 kHz. Event-driven, a slice
+    /// usually holds one. The newest estimate is a slice's last element.
+    pub const ESTIMATE_SLICE_MAX: usize = 8;
     /// A subscriber that connects gets the newest estimate at once.
     pub const ESTIMATE_HISTORY: usize = 1;
     pub const STATUS_BUFFER: usize = 4;

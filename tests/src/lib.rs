@@ -382,7 +382,7 @@ impl Observer {
 
     pub fn drain_estimates(&self, out: &mut Vec<TemperatureEstimate>) {
         while let Ok(Some(x)) = self.estimates.receive() {
-            out.push(*x.payload());
+            out.extend_from_slice(x.payload());
         }
     }
 

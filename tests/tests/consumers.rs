@@ -396,7 +396,7 @@ fn observers_have_a_limit_of_their_own_and_limits_are_configurable() {
     let names = ServiceNames::new(&ns, 0);
     let bridge_svc = node
         .service_builder(&ServiceName::new(&names.observer_estimates).unwrap())
-        .publish_subscribe::<TemperatureEstimate>()
+        .publish_subscribe::<[TemperatureEstimate]>()
         .open()
         .expect("observer estimates service");
     let bridge = bridge_svc

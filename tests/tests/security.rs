@@ -383,7 +383,7 @@ fn other_user_child() {
             println!("RESULT own_open_samples={}", err_name(r.err()));
             let r = node
                 .service_builder(&estimates)
-                .publish_subscribe::<TemperatureEstimate>()
+                .publish_subscribe::<[TemperatureEstimate]>()
                 .open();
             println!("RESULT own_open_estimates={}", err_name(r.err()));
             // Create the services under the daemon's names in its own registry and try
@@ -412,7 +412,7 @@ fn other_user_child() {
             let mut received = 0;
             if let Ok(svc) = node
                 .service_builder(&estimates)
-                .publish_subscribe::<TemperatureEstimate>()
+                .publish_subscribe::<[TemperatureEstimate]>()
                 .history_size(qos::ESTIMATE_HISTORY)
                 .open_or_create()
                 && let Ok(sub) = svc.subscriber_builder().create()

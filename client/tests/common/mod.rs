@@ -26,13 +26,13 @@ pub fn unique_namespace(tag: &str) -> String {
 pub struct FakeDaemon {
     pub drive_id: u32,
     sequence: u64,
-    estimate_pub: Publisher<ipc::Service, TemperatureEstimate, ()>,
+    estimate_pub: Publisher<ipc::Service, [TemperatureEstimate], ()>,
     notifier: Notifier<ipc::Service>,
     status_pub: Publisher<ipc::Service, DriveStatus, ()>,
-    _estimates: publish_subscribe::PortFactory<ipc::Service, TemperatureEstimate, ()>,
+    _estimates: publish_subscribe::PortFactory<ipc::Service, [TemperatureEstimate], ()>,
     _events: event::PortFactory<ipc::Service>,
     _status: publish_subscribe::PortFactory<ipc::Service, DriveStatus, ()>,
-    _observer_estimates: publish_subscribe::PortFactory<ipc::Service, TemperatureEstimate, ()>,
+    _observer_estimates: publish_subscribe::PortFactory<ipc::Service, [TemperatureEstimate], ()>,
     _observer_status: publish_subscribe::PortFactory<ipc::Service, DriveStatus, ()>,
     _node: Node<ipc::Service>,
 }
@@ -53,7 +53,7 @@ impl FakeDaemon {
         let node = builder.create::<ipc::Service>().expect("create node");
         let estimates = node
             .service_builder(&ServiceName::new(&names.estimates).unwrap())
-            .publish_subscribe::<TemperatureEstimate>()
+            .publish_subscribe::<[TemperatureEstimate]>()
             .enable_safe_overflow(true)
             .max_publishers(qos::ESTIMATE_MAX_PUBLISHERS)
             .max_subscribers(qos::ESTIMATE_MAX_SUBSCRIBERS)
@@ -85,7 +85,7 @@ impl FakeDaemon {
         // subscriber limit of their own.
         let observer_estimates = node
             .service_builder(&ServiceName::new(&names.observer_estimates).unwrap())
-            .publish_subscribe::<TemperatureEstimate>()
+            .publish_subscribe::<[TemperatureEstimate]>()
             .enable_safe_overflow(true)
             .max_publishers(qos::ESTIMATE_MAX_PUBLISHERS)
             .max_subscribers(qos::OBSERVER_MAX_SUBSCRIBERS)
@@ -108,7 +108,11 @@ impl FakeDaemon {
         FakeDaemon {
             drive_id,
             sequence: 0,
-            estimate_pub: estimates.publisher_builder().create().expect("publisher"),
+            estimate_pub: estimates
+                .publisher_builder()
+                .initial_max_slice_len(qos::ESTIMATE_SLICE_MAX)
+                .create()
+                .expect("publisher"),
             notifier: events.notifier_builder().create().expect("notifier"),
             status_pub: status
                 .publisher_builder()
@@ -148,7 +152,18 @@ impl FakeDaemon {
     }
 
     pub fn publish_raw(&mut self, est: TemperatureEstimate) {
-        self.estimate_pub.send_copy(est).expect("send estimate");
+        self.publish_slice(&[est]);
+    }
+
+    /// Publishes `ests` as one slice (as the daemon does with one wake-up's estimates),
+    /// then notifies.
+    pub fn publish_slice(&mut self, ests: &[TemperatureEstimate]) {
+        self.estimate_pub
+            .loan_slice_uninit(ests.len())
+            .expect("loan estimates")
+            .write_from_slice(ests)
+            .send()
+            .expect("send estimates");
         self.notifier.notify().expect("notify");
     }
 

@@ -131,6 +131,23 @@ fn note_more_slots(name: &str, what: &str, have: usize, configured: usize) {
     }
 }
 
+/// The settings every daemon-created service of `limits` shares.
+fn configure<T: std::fmt::Debug + IceoryxSend + ?Sized>(
+    builder: iceoryx2::service::builder::publish_subscribe::Builder<T, (), Svc>,
+    subscribers: usize,
+    nodes: usize,
+    buffer: usize,
+    history: usize,
+) -> iceoryx2::service::builder::publish_subscribe::Builder<T, (), Svc> {
+    builder
+        .enable_safe_overflow(true)
+        .max_publishers(qos::ESTIMATE_MAX_PUBLISHERS)
+        .max_subscribers(subscribers)
+        .subscriber_max_buffer_size(buffer)
+        .history_size(history)
+        .max_nodes(nodes)
+}
+
 fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
     node: &Node<Svc>,
     name: &str,
@@ -139,17 +156,40 @@ fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
     buffer: usize,
     history: usize,
 ) -> Result<PubSubFactory<Svc, T, ()>> {
-    let f = node
+    let builder = node
         .service_builder(&service_name(name)?)
-        .publish_subscribe::<T>()
-        .enable_safe_overflow(true)
-        .max_publishers(qos::ESTIMATE_MAX_PUBLISHERS)
-        .max_subscribers(subscribers)
-        .subscriber_max_buffer_size(buffer)
-        .history_size(history)
-        .max_nodes(nodes)
+        .publish_subscribe::<T>();
+    let f = configure(builder, subscribers, nodes, buffer, history)
         .open_or_create()
         .map_err(|e| pubsub_error(name, e))?;
+    note_more_slots(
+        name,
+        "subscriber",
+        f.static_config().max_subscribers(),
+        subscribers,
+    );
+    Ok(f)
+}
+
+/// [`pubsub`] for the estimates, which travel as slices.
+fn estimate_pubsub(
+    node: &Node<Svc>,
+    name: &str,
+    subscribers: usize,
+    nodes: usize,
+) -> Result<ipc::EstimateFactory> {
+    let builder = node
+        .service_builder(&service_name(name)?)
+        .publish_subscribe::<[TemperatureEstimate]>();
+    let f = configure(
+        builder,
+        subscribers,
+        nodes,
+        qos::ESTIMATE_BUFFER,
+        qos::ESTIMATE_HISTORY,
+    )
+    .open_or_create()
+    .map_err(|e| pubsub_error(name, e))?;
     note_more_slots(
         name,
         "subscriber",
@@ -164,15 +204,8 @@ pub fn estimate_service(
     node: &Node<Svc>,
     name: &str,
     limits: &Limits,
-) -> Result<PubSubFactory<Svc, TemperatureEstimate, ()>> {
-    pubsub(
-        node,
-        name,
-        limits.clients,
-        limits.client_nodes(),
-        qos::ESTIMATE_BUFFER,
-        qos::ESTIMATE_HISTORY,
-    )
+) -> Result<ipc::EstimateFactory> {
+    estimate_pubsub(node, name, limits.clients, limits.client_nodes())
 }
 
 /// The status service of protection clients.
@@ -196,15 +229,8 @@ pub fn observer_estimate_service(
     node: &Node<Svc>,
     name: &str,
     limits: &Limits,
-) -> Result<PubSubFactory<Svc, TemperatureEstimate, ()>> {
-    pubsub(
-        node,
-        name,
-        limits.observers,
-        limits.observer_nodes(),
-        qos::ESTIMATE_BUFFER,
-        qos::ESTIMATE_HISTORY,
-    )
+) -> Result<ipc::EstimateFactory> {
+    estimate_pubsub(node, name, limits.observers, limits.observer_nodes())
 }
 
 /// The observers' status service.

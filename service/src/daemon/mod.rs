@@ -45,7 +45,7 @@ use iceoryx2::prelude::{
     CallbackProgression, PayloadHeader, PortFactory, SignalHandlingMode, WaitSetBuilder,
 };
 use pmtemp_shared::wake::WakeGuard;
-use pmtemp_shared::{ServiceNames, TemperatureEstimate};
+use pmtemp_shared::{ServiceNames, TemperatureEstimate, qos};
 
 use crate::ipc::{self, Svc, now_ns};
 use crate::transport::{Transport, uds};
@@ -142,11 +142,7 @@ enum EstimateOutput {
         observer: ipc::EstimatePublisher,
         /// After the ports that belong to it (drop order); watched for a full subscriber
         /// table, which refuses further clients.
-        service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-            Svc,
-            TemperatureEstimate,
-            (),
-        >,
+        service: ipc::EstimateFactory,
     },
     /// Subscribers connect to this hub.
     Uds(uds::Hub),
@@ -161,13 +157,10 @@ struct DrivePorts {
     status: ipc::StatusPublisher,
     observer_status: ipc::StatusPublisher,
     /// Watched for a full subscriber table, as `EstimateOutput::Iceoryx2::service`.
-    observer_estimates: Option<
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-            Svc,
-            TemperatureEstimate,
-            (),
-        >,
-    >,
+    observer_estimates: Option<ipc::EstimateFactory>,
+    /// Estimates not yet published, oldest first: what the current wake-up produced,
+    /// published as one slice ([`qos::ESTIMATE_SLICE_MAX`]; allocated once, never grown).
+    pending: Vec<TemperatureEstimate>,
     _services: Vec<Box<dyn std::any::Any>>,
     publish_errors: u64,
     observer_errors: u64,
@@ -262,6 +255,7 @@ impl DrivePorts {
             estimates_full: false,
             observers_full: false,
             board: None,
+            pending: Vec::with_capacity(qos::ESTIMATE_SLICE_MAX),
         })
     }
 
@@ -279,19 +273,29 @@ impl DrivePorts {
         }
     }
 
-    /// Publishes `e` stamped with `now_ns` (a clock read of the caller's, at most
+    /// Queues `e` stamped with `now_ns` (a clock read of the caller's, at most
     /// [`CLOCK_REUSE`] samples old; never earlier than the estimate's sample, which the
-    /// clients would refuse as a fault).
-    fn publish_estimate(
+    /// clients would refuse as a fault) for the next [`Self::flush_estimates`], which
+    /// runs by itself once a slice is full (then `true`: estimates went out).
+    fn queue_estimate(
         &mut self,
         pipeline: &mut Pipeline,
         mut e: TemperatureEstimate,
         now_ns: u64,
-    ) {
+    ) -> bool {
         e.publish_timestamp_ns = if e.sample_timestamp_ns > now_ns {
             self::now_ns()
         } else {
             now_ns
+        };
+        self.pending.push(e);
+        self.pending.len() == qos::ESTIMATE_SLICE_MAX && self.flush_estimates(pipeline)
+    }
+
+    /// Publishes the queued estimates as one slice; `true` when there were any.
+    fn flush_estimates(&mut self, pipeline: &mut Pipeline) -> bool {
+        let Some(&newest) = self.pending.last() else {
+            return false;
         };
         let result = match &mut self.output {
             EstimateOutput::Iceoryx2 {
@@ -301,18 +305,17 @@ impl DrivePorts {
             } => {
                 // Observers after the protection clients; an observer problem is only
                 // logged (it must not make the protection output look failed). Nobody
-                // watching costs one load of the subscriber count instead of a publish
-                // (a loan and send are half of the daemon's CPU per sample).
-                let result = ipc::publish(publisher, e);
+                // watching costs one load of the subscriber count instead of a publish.
+                let result = ipc::publish_slice(publisher, &self.pending);
                 let watched = self
                     .observer_estimates
                     .as_ref()
                     .is_some_and(|s| s.dynamic_config().number_of_subscribers() > 0);
-                if watched && let Err(err) = ipc::publish(observer, e) {
+                if watched && let Err(err) = ipc::publish_slice(observer, &self.pending) {
                     self.observer_errors += 1;
                     if self.observer_errors == 1 || self.observer_errors.is_multiple_of(10_000) {
                         tracing::warn!(
-                            "drive {}: cannot publish estimate to observers ({} failures): \
+                            "drive {}: cannot publish estimates to observers ({} failures): \
                              {err:#}",
                             self.id,
                             self.observer_errors
@@ -321,24 +324,42 @@ impl DrivePorts {
                 }
                 result
             }
-            // A subscriber whose buffer is full misses this estimate and sees the gap in
+            // A subscriber whose buffer is full misses these estimates and sees the gap in
             // the sequence numbers, as with iceoryx2's safe overflow.
-            EstimateOutput::Uds(hub) => hub.publish(&e).map(|_| ()).map_err(Into::into),
+            EstimateOutput::Uds(hub) => hub
+                .publish_all(&self.pending)
+                .map(|_| ())
+                .map_err(Into::into),
         };
+        self.pending.clear();
         if let Some(b) = &self.board {
-            b.publish_estimate(self.id, &e);
+            b.publish_estimate(self.id, &newest);
         }
         if let Err(err) = result {
             self.publish_errors += 1;
             if self.publish_errors == 1 || self.publish_errors.is_multiple_of(10_000) {
                 tracing::error!(
-                    "drive {}: cannot publish estimate ({} failures): {err:#}",
+                    "drive {}: cannot publish estimates ({} failures): {err:#}",
                     self.id,
                     self.publish_errors
                 );
             }
             pipeline.set_last_error(format!("estimate publish failed: {err}"));
         }
+        true
+    }
+
+    /// [`Self::queue_estimate`], published and notified at once (ticks and shutdown,
+    /// which produce one estimate outside a drain).
+    fn publish_estimate_now(
+        &mut self,
+        pipeline: &mut Pipeline,
+        e: TemperatureEstimate,
+        now_ns: u64,
+    ) {
+        self.queue_estimate(pipeline, e, now_ns);
+        self.flush_estimates(pipeline);
+        self.notify_estimates();
     }
 
     /// Wakes event-driven iceoryx2 clients (uds subscribers wake on their socket).
@@ -429,8 +450,7 @@ impl DrivePorts {
                         c.observe(sample.sequence, sample.timestamp_ns);
                     }
                     if let Some(e) = pipeline.on_sample(&sample, producer, now) {
-                        self.publish_estimate(pipeline, e, now);
-                        published = true;
+                        published |= self.queue_estimate(pipeline, e, now);
                     }
                 }
                 Ok(None) => break,
@@ -441,6 +461,8 @@ impl DrivePorts {
                 }
             }
         }
+        // One notification for every slice of this drain.
+        published |= self.flush_estimates(pipeline);
         if published {
             self.notify_estimates();
         }
@@ -531,11 +553,7 @@ impl SemWait {
 /// (`was_full` false, now full) or has room again; returns whether it is full.
 fn log_subscriber_limit(
     drive: u32,
-    service: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-        Svc,
-        TemperatureEstimate,
-        (),
-    >,
+    service: &ipc::EstimateFactory,
     who: &str,
     was_full: bool,
 ) -> bool {
@@ -810,8 +828,7 @@ pub fn run_with_transport(
             for port in &mut ports {
                 if let Some(p) = daemon.pipelines.get_mut(&port.id) {
                     if let Some(e) = p.on_shutdown() {
-                        port.publish_estimate(p, e, now_ns());
-                        port.notify_estimates();
+                        port.publish_estimate_now(p, e, now_ns());
                     }
                     port.publish_status(p, now);
                 }
@@ -950,8 +967,7 @@ impl Daemon<'_> {
                 if let Some(p) = self.pipelines.get_mut(&port.id)
                     && let Some(e) = p.on_tick(now)
                 {
-                    port.publish_estimate(p, e, now);
-                    port.notify_estimates();
+                    port.publish_estimate_now(p, e, now);
                 }
             }
             if uds && now >= next_accept {

@@ -604,7 +604,7 @@ pub struct CabinetSubscriberOptions {
 /// One drive's estimates.
 #[allow(clippy::large_enum_variant)] // built once per drive
 enum DriveSource {
-    Iceoryx2(ipc::EstimateSubscriber),
+    Iceoryx2(ipc::EstimateReader),
     Uds(Option<uds::Peer>),
 }
 
@@ -614,10 +614,7 @@ impl DriveSource {
         disconnected: &mut bool,
     ) -> Result<Option<pmtemp_shared::TemperatureEstimate>> {
         match self {
-            DriveSource::Iceoryx2(sub) => Ok(sub
-                .receive()
-                .map_err(|e| anyhow::anyhow!("cannot receive estimates: {e:?}"))?
-                .map(|s| *s.payload())),
+            DriveSource::Iceoryx2(reader) => reader.receive(),
             DriveSource::Uds(peer) => {
                 let Some(p) = peer else { return Ok(None) };
                 match p.receive() {
@@ -655,7 +652,7 @@ pub fn run_subscriber(
         sources.push(match opts.transport {
             Transport::Iceoryx2 => {
                 let svc = ipc::estimate_service(&node, &names.estimates)?;
-                let sub = ipc::estimate_subscriber(&svc)?;
+                let sub = ipc::EstimateReader::new(ipc::estimate_subscriber(&svc)?);
                 services.push(Box::new(svc));
                 DriveSource::Iceoryx2(sub)
             }

@@ -211,7 +211,7 @@ enum Source {
         listener: Option<ipc::EventListener>,
         /// Event mode with `--event semaphore` (instead of `listener`).
         sem: Option<SemWake>,
-        subscriber: ipc::EstimateSubscriber,
+        subscriber: ipc::EstimateReader,
         _services: Vec<Box<dyn std::any::Any>>,
     },
     Uds(Option<uds::Peer>),
@@ -220,10 +220,7 @@ enum Source {
 impl Source {
     fn receive(&mut self, report: &mut SubscriberReport) -> Result<Option<TemperatureEstimate>> {
         match self {
-            Source::Iceoryx2 { subscriber, .. } => Ok(subscriber
-                .receive()
-                .map_err(|e| anyhow::anyhow!("cannot receive estimates: {e:?}"))?
-                .map(|s| *s.payload())),
+            Source::Iceoryx2 { subscriber, .. } => subscriber.receive(),
             Source::Uds(peer) => {
                 let Some(p) = peer else { return Ok(None) };
                 match p.receive() {
@@ -337,7 +334,7 @@ pub fn run(opts: &SubscriberOptions, stop: &AtomicBool) -> Result<SubscriberRepo
         Transport::Iceoryx2 => {
             let svc = ipc::estimate_service(&node, &names.estimates)?;
             let events = ipc::event_service(&node, &names.estimate_events)?;
-            let subscriber = ipc::estimate_subscriber(&svc)?;
+            let subscriber = ipc::EstimateReader::new(ipc::estimate_subscriber(&svc)?);
             let event_mode = opts.mode == SubscriberMode::Event;
             let semaphore = opts.event == ipc::EventTrigger::Semaphore;
             let listener = if event_mode && !semaphore {

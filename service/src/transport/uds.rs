@@ -1,5 +1,7 @@
 //! The Unix-domain-socket baseline transport: `SOCK_SEQPACKET` sockets in the Linux
-//! abstract namespace, one bincode-serialised message per packet.
+//! abstract namespace, one or more bincode-serialised messages per packet (the daemon
+//! sends what one wake-up produced for a drive as one packet, as it sends one iceoryx2
+//! slice; receivers take the messages one by one).
 //!
 //! The daemon binds one [`Hub`] per drive and stream (`pmtemp/<ns>/drive-<id>/samples`,
 //! `…/estimates`): producers connect to the samples hub and send, subscribers connect to
@@ -20,8 +22,10 @@ use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-/// Largest encoded message; an `InverterSample` takes about 170 bytes.
-pub const MAX_MESSAGE_BYTES: usize = 512;
+/// Largest packet: several encoded messages back to back. An `InverterSample` takes about
+/// 170 bytes, a `TemperatureEstimate` about 120, so this holds a slice of
+/// `qos::ESTIMATE_SLICE_MAX` estimates with room to spare.
+pub const MAX_PACKET_BYTES: usize = 2048;
 
 /// Requested `SO_SNDBUF`. The kernel doubles it and caps it at `net.core.wmem_max` (4 MiB
 /// by default, which is also what is asked for here); a 170-byte packet costs about 1 KiB
@@ -118,8 +122,12 @@ pub enum Sent {
 #[derive(Debug)]
 pub struct Peer {
     fd: OwnedFd,
-    buf: Box<[u8; MAX_MESSAGE_BYTES]>,
-    /// Messages that could not be decoded (skipped).
+    buf: Box<[u8; MAX_PACKET_BYTES]>,
+    /// The last packet received fills `buf[..filled]`; its messages before `read` were
+    /// taken.
+    filled: usize,
+    read: usize,
+    /// Messages that could not be decoded (skipped, with the rest of their packet).
     pub bad_messages: u64,
     /// Who connected (set for peers a [`Hub`] accepted).
     pub info: PeerInfo,
@@ -160,7 +168,9 @@ impl Peer {
         set_send_buffer(fd.as_raw_fd(), SOCKET_BUFFER_BYTES);
         Self {
             fd,
-            buf: Box::new([0; MAX_MESSAGE_BYTES]),
+            buf: Box::new([0; MAX_PACKET_BYTES]),
+            filled: 0,
+            read: 0,
             bad_messages: 0,
             info: PeerInfo::default(),
         }
@@ -195,14 +205,28 @@ impl Peer {
 
     /// Encodes and sends one message without blocking.
     pub fn send<T: Serialize>(&mut self, value: &T) -> io::Result<Sent> {
-        let n = encode(value, &mut self.buf[..])?;
-        send_bytes(self.fd.as_raw_fd(), &self.buf[..n])
+        // Not `buf`: it may still hold received messages nobody has taken yet.
+        let mut packet = [0u8; MAX_PACKET_BYTES];
+        let n = encode(value, &mut packet)?;
+        send_bytes(self.fd.as_raw_fd(), &packet[..n])
     }
 
     /// Receives one message without blocking: `Ok(None)` when none is pending. A closed
     /// peer is `Err` with `ErrorKind::UnexpectedEof`.
     pub fn receive<T: DeserializeOwned>(&mut self) -> io::Result<Option<T>> {
         loop {
+            if self.read < self.filled {
+                match decode(&self.buf[self.read..self.filled]) {
+                    Some((v, n)) => {
+                        self.read += n;
+                        return Ok(Some(v));
+                    }
+                    None => {
+                        self.bad_messages += 1;
+                        self.read = self.filled;
+                    }
+                }
+            }
             match recv_bytes(self.fd.as_raw_fd(), &mut self.buf[..])? {
                 Received::Empty => return Ok(None),
                 Received::Closed => {
@@ -211,10 +235,10 @@ impl Peer {
                         "the other side closed the socket",
                     ));
                 }
-                Received::Message(n) if n <= MAX_MESSAGE_BYTES => match decode(&self.buf[..n]) {
-                    Some(v) => return Ok(Some(v)),
-                    None => self.bad_messages += 1,
-                },
+                Received::Message(n) if n <= MAX_PACKET_BYTES => {
+                    self.filled = n;
+                    self.read = 0;
+                }
                 Received::Message(_) => self.bad_messages += 1,
             }
         }
@@ -226,10 +250,9 @@ fn encode<T: Serialize>(value: &T, buf: &mut [u8]) -> io::Result<usize> {
         .map_err(|e| io::Error::new(io::ErrorKind::InvalidData, format!("bincode: {e}")))
 }
 
-fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Option<T> {
-    bincode::serde::decode_from_slice(bytes, bincode::config::standard())
-        .ok()
-        .map(|(v, _)| v)
+/// The first message in `bytes`, and how many bytes it took.
+fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Option<(T, usize)> {
+    bincode::serde::decode_from_slice(bytes, bincode::config::standard()).ok()
 }
 
 fn send_bytes(fd: RawFd, bytes: &[u8]) -> io::Result<Sent> {
@@ -303,7 +326,7 @@ pub struct Hub {
     peers: Vec<Peer>,
     next_peer: usize,
     accepted: u64,
-    buf: Box<[u8; MAX_MESSAGE_BYTES]>,
+    buf: Box<[u8; MAX_PACKET_BYTES]>,
 }
 
 impl Hub {
@@ -341,7 +364,7 @@ impl Hub {
             peers: Vec::new(),
             next_peer: 0,
             accepted: 0,
-            buf: Box::new([0; MAX_MESSAGE_BYTES]),
+            buf: Box::new([0; MAX_PACKET_BYTES]),
         })
     }
 
@@ -397,7 +420,16 @@ impl Hub {
 
     /// Sends `value` to every peer; peers that closed are dropped.
     pub fn publish<T: Serialize>(&mut self, value: &T) -> io::Result<Fanout> {
-        let n = encode(value, &mut self.buf[..])?;
+        self.publish_all(std::slice::from_ref(value))
+    }
+
+    /// Sends `values` to every peer as one packet (they must fit in
+    /// [`MAX_PACKET_BYTES`]); a peer whose buffer is full misses all of them.
+    pub fn publish_all<T: Serialize>(&mut self, values: &[T]) -> io::Result<Fanout> {
+        let mut n = 0;
+        for v in values {
+            n += encode(v, &mut self.buf[n..])?;
+        }
         let bytes = &self.buf[..n];
         let mut out = Fanout::default();
         let mut failed = None;
@@ -546,6 +578,34 @@ mod tests {
             a.receive::<u64>().unwrap(),
             Some(8) | None // the drop may be noticed on this or the next send
         ));
+    }
+
+    #[test]
+    fn a_packet_of_several_messages_is_received_one_by_one() {
+        use pmtemp_shared::{TemperatureEstimate, qos};
+        let name = unique("packed");
+        let mut hub = Hub::bind(&name).unwrap();
+        let mut peer = Peer::connect(&name).unwrap();
+        hub.accept_pending().unwrap();
+        let slice: Vec<TemperatureEstimate> = (0..qos::ESTIMATE_SLICE_MAX as u64)
+            .map(|k| TemperatureEstimate {
+                sequence: k,
+                t_magnet_filtered_c: 20.0 + k as f64,
+                uncertainty_c: f64::MAX,
+                publish_timestamp_ns: u64::MAX,
+                ..Default::default()
+            })
+            .collect();
+        assert_eq!(hub.publish_all(&slice).unwrap().delivered, 1);
+        hub.publish(&slice[0]).unwrap();
+        for want in slice.iter().chain(&slice[..1]) {
+            assert_eq!(
+                peer.receive::<TemperatureEstimate>().unwrap().as_ref(),
+                Some(want)
+            );
+        }
+        assert!(peer.receive::<TemperatureEstimate>().unwrap().is_none());
+        assert_eq!(peer.bad_messages, 0);
     }
 
     #[test]

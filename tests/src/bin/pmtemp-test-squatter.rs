@@ -18,7 +18,7 @@ fn main() {
         .expect("squatter node");
     let squatted = node
         .service_builder(&ServiceName::new(&service).unwrap())
-        .publish_subscribe::<TemperatureEstimate>()
+        .publish_subscribe::<[TemperatureEstimate]>()
         .open_or_create()
         .expect("squatter service");
     let sub = squatted
