@@ -200,10 +200,11 @@ def main() -> int:
             sample = sub.receive()
             if sample is None:
                 break
-            estimates_in_slice = sample.payload()
-            n = estimates_in_slice.number_of_elements
+            # The element count is the header's: `payload().number_of_elements` is the
+            # byte count in the 0.10 Python bindings (iceoryx2 issue #1533).
+            n = sample.header.number_of_elements
             # Copy out before the sample is released: the slice points into shared memory.
-            e = TemperatureEstimate.from_buffer_copy(estimates_in_slice[n - 1]) if n else None
+            e = TemperatureEstimate.from_buffer_copy(sample.payload()[n - 1]) if n else None
             sample.delete()
             if e is not None and e.drive_id == args.drive:
                 newest = e

@@ -6,7 +6,7 @@ mod common;
 use common::{FakeDaemon, unique_namespace};
 use iceoryx2::prelude::*;
 use pmtemp_client::{Client, ClientConfig, ClientError, Incompatibility, Reading};
-use pmtemp_shared::{DriveState, DriveStatus, ServiceNames, flags};
+use pmtemp_shared::{DriveState, DriveStatus, ServiceNames, TemperatureEstimate, flags};
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
@@ -114,6 +114,31 @@ fn latest_drains_to_the_newest_fresh_estimate() {
     assert_eq!(client.stats().received, 3);
     // Nothing new: still the same estimate while young.
     assert_eq!(client.latest(), Reading::Fresh(last));
+}
+
+/// The daemon publishes one wake-up's estimates as one slice: the client takes every
+/// one in order, keeps the last, and counts what a slice left out as skipped.
+#[test]
+fn a_slice_of_estimates_is_taken_in_order_and_its_last_is_the_newest() {
+    let ns = unique_namespace("slice");
+    let mut daemon = FakeDaemon::start(&ns, 0);
+    let mut client = Client::connect(0, &config_patient(&ns)).unwrap();
+    let template = daemon.publish_valid(50.0);
+    assert_eq!(client.latest(), Reading::Fresh(template));
+    let mut slice: Vec<TemperatureEstimate> = Vec::new();
+    for k in [1u64, 2, 4] {
+        let mut e = template;
+        e.sequence += k;
+        e.publish_timestamp_ns += k;
+        e.t_magnet_filtered_c = 50.0 + k as f64;
+        slice.push(e);
+    }
+    daemon.publish_slice(&slice);
+    assert_eq!(client.latest(), Reading::Fresh(slice[2]));
+    let stats = client.stats();
+    assert_eq!(stats.received, 4);
+    assert_eq!(stats.skipped, 1, "sequence 3 was not in the slice");
+    assert_eq!(stats.out_of_order, 0);
 }
 
 #[test]
@@ -404,7 +429,7 @@ fn a_service_created_with_other_settings_is_named_as_such_with_its_holder() {
         .unwrap();
     let _squatted = node
         .service_builder(&ServiceName::new(&names.estimates).unwrap())
-        .publish_subscribe::<pmtemp_shared::TemperatureEstimate>()
+        .publish_subscribe::<[pmtemp_shared::TemperatureEstimate]>()
         .open_or_create()
         .unwrap();
     let err = Client::connect(0, &config(&ns)).unwrap_err();

@@ -502,7 +502,7 @@ fn c_error_codes_name_layout_and_settings_apart() {
     let names = pmtemp_shared::ServiceNames::new(&settings_ns, 0);
     let _defaults = node
         .service_builder(&ServiceName::new(&names.estimates).unwrap())
-        .publish_subscribe::<pmtemp_shared::TemperatureEstimate>()
+        .publish_subscribe::<[pmtemp_shared::TemperatureEstimate]>()
         .open_or_create()
         .unwrap();
     let (rc, msg) = try_connect(&settings_ns);

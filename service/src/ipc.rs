@@ -463,6 +463,8 @@ pub struct EstimateReader {
     subscriber: EstimateSubscriber,
     slice: Option<iceoryx2::sample::Sample<Svc, [TemperatureEstimate], ()>>,
     next: usize,
+    slices: u64,
+    estimates: u64,
 }
 
 impl EstimateReader {
@@ -471,6 +473,8 @@ impl EstimateReader {
             subscriber,
             slice: None,
             next: 0,
+            slices: 0,
+            estimates: 0,
         }
     }
 
@@ -480,6 +484,7 @@ impl EstimateReader {
             if let Some(s) = &self.slice {
                 if let Some(&e) = s.payload().get(self.next) {
                     self.next += 1;
+                    self.estimates += 1;
                     return Ok(Some(e));
                 }
                 self.slice = None;
@@ -488,6 +493,7 @@ impl EstimateReader {
                 Ok(Some(s)) => {
                     self.slice = Some(s);
                     self.next = 0;
+                    self.slices += 1;
                 }
                 Ok(None) => return Ok(None),
                 Err(e) => anyhow::bail!("cannot receive estimates: {e:?}"),
@@ -495,8 +501,14 @@ impl EstimateReader {
         }
     }
 
-    pub fn subscriber(&self) -> &EstimateSubscriber {
-        &self.subscriber
+    /// Slices received so far.
+    pub fn slices(&self) -> u64 {
+        self.slices
+    }
+
+    /// Estimates taken so far.
+    pub fn estimates(&self) -> u64 {
+        self.estimates
     }
 }
 

@@ -561,7 +561,13 @@ pub fn run_foreign_consumer(
         }
         if start.elapsed() > timeout {
             let _ = child.kill();
-            panic!("the {tag} consumer did not finish\n{}", daemon.output());
+            let out = child.wait_with_output().unwrap();
+            panic!(
+                "the {tag} consumer did not finish; it printed:\n{}\n{}\n{}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr),
+                daemon.output()
+            );
         }
         std::thread::sleep(Duration::from_millis(2));
     };

@@ -120,7 +120,7 @@ fn daemon_and_producer_refuse_a_sample_service_of_another_layout() {
         for w in [
             names.samples.as_str(),
             "another message type",
-            "`pmtemp::InverterSample.v1`",
+            &format!("`pmtemp::InverterSample.v{LAYOUT_VERSION}`"),
             &format!("layout version {LAYOUT_VERSION}"),
             "same release",
             "IncompatibleTypes",

@@ -187,6 +187,10 @@ pub struct CabinetSubscriberReport {
     pub late_ticks: u64,
     /// Ticks after the stream ended (not aged).
     pub ticks_after_stream: u64,
+    /// iceoryx2 only: estimates received ÷ iceoryx2 samples (slices) received, all
+    /// drives; how many estimates one loan and send of the daemon carried.
+    #[serde(default)]
+    pub estimates_per_slice: Option<f64>,
 }
 
 /// What one multi-drive run measured.
@@ -759,6 +763,11 @@ pub fn run_subscriber(
             daemon: st.last.as_ref().map(DaemonCounters::from),
         });
     }
+    let (slices, estimates) = sources.iter().fold((0u64, 0u64), |(n, m), s| match s {
+        DriveSource::Iceoryx2(r) => (n + r.slices(), m + r.estimates()),
+        DriveSource::Uds(_) => (n, m),
+    });
+    report.estimates_per_slice = (slices > 0).then(|| estimates as f64 / slices as f64);
     report.age_at_read = age.summary();
     report.delivery_age = delivery.summary();
     report.sample_to_estimate = to_estimate.summary();

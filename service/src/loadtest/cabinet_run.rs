@@ -107,7 +107,7 @@ pub fn orchestrate(args: &Args) -> Result<()> {
                 let a = &r.subscriber.age_at_read;
                 eprintln!(
                     "{}: age p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs; lost {}, missing {}; \
-                     CPU µs/sample daemon {:.2}, all {:.2}; CPU all {:.0} % of a core{}",
+                     CPU µs/sample daemon {:.2}, all {:.2}; CPU all {:.0} % of a core{}{}",
                     r.label,
                     a.p50_us,
                     a.p99_us,
@@ -117,6 +117,9 @@ pub fn orchestrate(args: &Args) -> Result<()> {
                     r.cpu.daemon_cpu_us_per_sample,
                     r.cpu.total_cpu_us_per_sample,
                     r.cpu.total_pct,
+                    r.subscriber
+                        .estimates_per_slice
+                        .map_or(String::new(), |k| format!("; {k:.1} estimates per slice")),
                     if r.holds { "" } else { "  (does not hold)" }
                 );
                 runs.push(r.clone());
