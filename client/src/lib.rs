@@ -53,8 +53,8 @@
 //!
 //! | service | kind | payload |
 //! |---|---|---|
-//! | `NS/drive-N/estimates` | publish-subscribe | [`TemperatureEstimate`] |
-//! | `NS/drive-N/estimates/events` | event, notified after every estimate | — |
+//! | `NS/drive-N/estimates` | publish-subscribe | slices of [`TemperatureEstimate`] (one per daemon wake-up, newest last) |
+//! | `NS/drive-N/estimates/events` | event, notified after each wake-up's estimates | — |
 //! | `NS/drive-N/status` | publish-subscribe | [`pmtemp_shared::DriveStatus`] |
 //!
 //! The daemon creates them with the settings in [`pmtemp_shared::qos`]; the client only

@@ -51,6 +51,12 @@ use crate::transport::{Transport, uds};
 /// Estimate age p99 at the protection subscriber a capacity run must hold, µs.
 pub const AGE_P99_LIMIT_US: f64 = 1000.0;
 
+/// Share of the nominal rate the producer must keep (samples ÷ its run time) for a run to
+/// hold. A producer the pipeline starves of CPU moves its schedule forward after each
+/// stall (`produce`'s catch-up limit): no sample is lost, but the drives ran slower than
+/// 20 kHz. The quiet machine's own stalls cost 0.05–0.4 % (docs/loadtest/RESULTS.md).
+pub const MIN_RATE_FRACTION: f64 = 0.99;
+
 /// SCHED_FIFO priorities of producer, daemon and protection task above
 /// `--rt-priority`, per strategy (all measured, docs/loadtest/RESULTS.md):
 ///
@@ -213,7 +219,8 @@ pub struct CabinetResult {
     /// Per drive.
     pub achieved_rate_hz: f64,
     pub zero_loss: bool,
-    /// Zero loss and `age_at_read` p99 ≤ [`AGE_P99_LIMIT_US`].
+    /// Zero loss, `age_at_read` p99 ≤ [`AGE_P99_LIMIT_US`] and the producer kept
+    /// [`MIN_RATE_FRACTION`] of the nominal rate.
     pub holds: bool,
     pub load_before: f64,
     pub load_after: f64,
@@ -496,7 +503,14 @@ fn evaluate(
     let pct = |cpu_s: f64| 100.0 * cpu_s / window_s.max(1e-9);
     let total_cpu_s = producer_cpu_s + daemon_cpu_s + sub_cpu_s;
     let zero_loss = producer.samples > 0 && complete && lost_samples == 0 && missing == 0;
-    let holds = zero_loss && subscriber.age_at_read.p99_us <= AGE_P99_LIMIT_US;
+    let achieved_rate_hz = if producer.elapsed_s > 0.0 {
+        producer.samples as f64 / producer.elapsed_s
+    } else {
+        0.0
+    };
+    let holds = zero_loss
+        && subscriber.age_at_read.p99_us <= AGE_P99_LIMIT_US
+        && achieved_rate_hz >= MIN_RATE_FRACTION * spec.rate_hz;
     CabinetResult {
         spec: *spec,
         label,
@@ -520,11 +534,7 @@ fn evaluate(
         } else {
             0.0
         },
-        achieved_rate_hz: if producer.elapsed_s > 0.0 {
-            producer.samples as f64 / producer.elapsed_s
-        } else {
-            0.0
-        },
+        achieved_rate_hz,
         zero_loss,
         holds,
         producer,
@@ -542,10 +552,17 @@ fn why_not(r: &CabinetResult) -> String {
             "lost {} samples, {} estimates missing at the subscriber",
             r.lost_samples, r.missing_at_subscriber
         )
-    } else {
+    } else if r.subscriber.age_at_read.p99_us > AGE_P99_LIMIT_US {
         format!(
             "age p99 {:.0} µs > {AGE_P99_LIMIT_US:.0} µs",
             r.subscriber.age_at_read.p99_us
+        )
+    } else {
+        format!(
+            "the producer kept {:.0} Hz of {:.0} (< {:.0} %: starved of CPU)",
+            r.achieved_rate_hz,
+            r.spec.rate_hz,
+            100.0 * MIN_RATE_FRACTION
         )
     }
 }
@@ -783,6 +800,62 @@ pub fn run_subscriber(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_run_holds_only_with_zero_loss_young_estimates_and_the_full_rate() {
+        let spec = CabinetSpec {
+            transport: Transport::Iceoryx2,
+            strategy: Strategy::Timer,
+            drives: 2,
+            rate_hz: 2e4,
+            duration_s: 1.0,
+        };
+        let params = StrategyParams {
+            every_samples: 16,
+            interval_us: 500.0,
+            timer_us: 250.0,
+        };
+        let counters = DaemonCounters {
+            samples_in: 20_000,
+            ..Default::default()
+        };
+        let drive = |id| DriveSeen {
+            drive_id: id,
+            unique_samples: 20_000,
+            daemon: Some(counters),
+            ..Default::default()
+        };
+        let mut subscriber = CabinetSubscriberReport {
+            drives: vec![drive(0), drive(1)],
+            ..Default::default()
+        };
+        subscriber.age_at_read.p99_us = 400.0;
+        let judge = |elapsed_s: f64, sub: &CabinetSubscriberReport| {
+            let producer = ProducerSummary {
+                samples: 20_000,
+                elapsed_s,
+                ..Default::default()
+            };
+            evaluate(
+                &spec,
+                &params,
+                "run".into(),
+                [1, 1, 1],
+                producer,
+                sub.clone(),
+                [0.1, 0.1, 0.1],
+                1.0,
+                (0.0, 0.0),
+            )
+        };
+        assert!(judge(1.005, &subscriber).holds);
+        // Every sample arrived, but the drives ran at 90 % of 20 kHz.
+        let slow = judge(1.0 / 0.9, &subscriber);
+        assert!(slow.zero_loss && !slow.holds);
+        assert!(why_not(&slow).contains("starved"), "{}", why_not(&slow));
+        subscriber.age_at_read.p99_us = 1500.0;
+        assert!(!judge(1.0, &subscriber).holds);
+    }
 
     #[test]
     fn generated_config_serves_every_drive_with_the_strategy() {
