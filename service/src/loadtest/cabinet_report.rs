@@ -124,8 +124,13 @@ pub fn markdown(s: &CabinetSummary) -> String {
         "{} CPUs ({}), {}. Each run: one producer process publishing every drive, one \
          daemon serving them all, one 1 kHz protection task reading every drive; age = \
          now − sample time stamp of each drive's newest estimate at each tick. A run holds \
-         with zero loss and age p99 ≤ {:.0} µs.\n",
-        s.machine.cpus, s.machine.cpu_model, s.machine.kernel, s.age_p99_limit_us
+         with zero loss, age p99 ≤ {:.0} µs and the producer at ≥ {:.0} % of the nominal \
+         rate.\n",
+        s.machine.cpus,
+        s.machine.cpu_model,
+        s.machine.kernel,
+        s.age_p99_limit_us,
+        100.0 * super::cabinet::MIN_RATE_FRACTION
     );
     if let Some(f) = &s.floor {
         let _ = writeln!(
