@@ -131,65 +131,34 @@ fn note_more_slots(name: &str, what: &str, have: usize, configured: usize) {
     }
 }
 
-/// The settings every daemon-created service of `limits` shares.
-fn configure<T: std::fmt::Debug + IceoryxSend + ?Sized>(
-    builder: iceoryx2::service::builder::publish_subscribe::Builder<T, (), Svc>,
+type PubSubBuilder<T> = iceoryx2::service::builder::publish_subscribe::Builder<T, (), Svc>;
+type PubSubOpenOrCreateError =
+    iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
+
+/// Opens or creates `name` with the settings every daemon-created service of `limits`
+/// shares. `open_or_create` is the builder's own: iceoryx2 has one for sized payloads and
+/// another for slices (the estimates).
+fn pubsub<T: std::fmt::Debug + IceoryxSend + ?Sized>(
+    node: &Node<Svc>,
+    name: &str,
     subscribers: usize,
     nodes: usize,
     buffer: usize,
     history: usize,
-) -> iceoryx2::service::builder::publish_subscribe::Builder<T, (), Svc> {
-    builder
+    open_or_create: impl FnOnce(
+        PubSubBuilder<T>,
+    ) -> Result<PubSubFactory<Svc, T, ()>, PubSubOpenOrCreateError>,
+) -> Result<PubSubFactory<Svc, T, ()>> {
+    let builder = node
+        .service_builder(&service_name(name)?)
+        .publish_subscribe::<T>()
         .enable_safe_overflow(true)
         .max_publishers(qos::ESTIMATE_MAX_PUBLISHERS)
         .max_subscribers(subscribers)
         .subscriber_max_buffer_size(buffer)
         .history_size(history)
-        .max_nodes(nodes)
-}
-
-fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
-    node: &Node<Svc>,
-    name: &str,
-    subscribers: usize,
-    nodes: usize,
-    buffer: usize,
-    history: usize,
-) -> Result<PubSubFactory<Svc, T, ()>> {
-    let builder = node
-        .service_builder(&service_name(name)?)
-        .publish_subscribe::<T>();
-    let f = configure(builder, subscribers, nodes, buffer, history)
-        .open_or_create()
-        .map_err(|e| pubsub_error(name, e))?;
-    note_more_slots(
-        name,
-        "subscriber",
-        f.static_config().max_subscribers(),
-        subscribers,
-    );
-    Ok(f)
-}
-
-/// [`pubsub`] for the estimates, which travel as slices.
-fn estimate_pubsub(
-    node: &Node<Svc>,
-    name: &str,
-    subscribers: usize,
-    nodes: usize,
-) -> Result<ipc::EstimateFactory> {
-    let builder = node
-        .service_builder(&service_name(name)?)
-        .publish_subscribe::<[TemperatureEstimate]>();
-    let f = configure(
-        builder,
-        subscribers,
-        nodes,
-        qos::ESTIMATE_BUFFER,
-        qos::ESTIMATE_HISTORY,
-    )
-    .open_or_create()
-    .map_err(|e| pubsub_error(name, e))?;
+        .max_nodes(nodes);
+    let f = open_or_create(builder).map_err(|e| pubsub_error(name, e))?;
     note_more_slots(
         name,
         "subscriber",
@@ -205,7 +174,15 @@ pub fn estimate_service(
     name: &str,
     limits: &Limits,
 ) -> Result<ipc::EstimateFactory> {
-    estimate_pubsub(node, name, limits.clients, limits.client_nodes())
+    pubsub::<[TemperatureEstimate]>(
+        node,
+        name,
+        limits.clients,
+        limits.client_nodes(),
+        qos::ESTIMATE_BUFFER,
+        qos::ESTIMATE_HISTORY,
+        |b| b.open_or_create(),
+    )
 }
 
 /// The status service of protection clients.
@@ -214,13 +191,14 @@ pub fn status_service(
     name: &str,
     limits: &Limits,
 ) -> Result<PubSubFactory<Svc, DriveStatus, ()>> {
-    pubsub(
+    pubsub::<DriveStatus>(
         node,
         name,
         limits.clients,
         limits.client_nodes(),
         qos::STATUS_BUFFER,
         qos::STATUS_HISTORY,
+        |b| b.open_or_create(),
     )
 }
 
@@ -230,7 +208,15 @@ pub fn observer_estimate_service(
     name: &str,
     limits: &Limits,
 ) -> Result<ipc::EstimateFactory> {
-    estimate_pubsub(node, name, limits.observers, limits.observer_nodes())
+    pubsub::<[TemperatureEstimate]>(
+        node,
+        name,
+        limits.observers,
+        limits.observer_nodes(),
+        qos::ESTIMATE_BUFFER,
+        qos::ESTIMATE_HISTORY,
+        |b| b.open_or_create(),
+    )
 }
 
 /// The observers' status service.
@@ -239,13 +225,14 @@ pub fn observer_status_service(
     name: &str,
     limits: &Limits,
 ) -> Result<PubSubFactory<Svc, DriveStatus, ()>> {
-    pubsub(
+    pubsub::<DriveStatus>(
         node,
         name,
         limits.observers,
         limits.observer_nodes(),
         qos::STATUS_BUFFER,
         qos::STATUS_HISTORY,
+        |b| b.open_or_create(),
     )
 }
 
