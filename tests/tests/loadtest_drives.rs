@@ -81,8 +81,16 @@ fn check_run(run: &Value, drives: usize, duration_s: f64) {
         all > 0.0 && (parts - all).abs() <= 1e-6 * all.max(1.0),
         "{label}: {cpu}"
     );
-    let holds = run["zero_loss"] == true && p99 <= 1000.0;
-    assert_eq!(run["holds"], holds, "{label}");
+    // The verdict's three rules (cabinet.rs): no loss, young estimates, and the producer
+    // kept its rate. A shared CI machine may break the last one; the test only checks that
+    // the verdict follows from the figures it reports.
+    let rate_hz = f(run, "achieved_rate_hz");
+    assert!(
+        rate_hz > 0.0 && rate_hz <= 1.01 * RATE_HZ,
+        "{label}: {rate_hz} Hz"
+    );
+    let holds = run["zero_loss"] == true && p99 <= 1000.0 && rate_hz >= 0.99 * RATE_HZ;
+    assert_eq!(run["holds"], holds, "{label}: {run}");
 }
 
 #[test]
