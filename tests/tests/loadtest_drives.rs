@@ -39,7 +39,8 @@ fn f(v: &Value, key: &str) -> f64 {
 }
 
 /// One multi-drive run's figures, for consistency.
-fn check_run(run: &Value, drives: usize, duration_s: f64) {
+/// `limits`: the report's criteria (`age_p99_limit_us`, `min_rate_fraction`).
+fn check_run(run: &Value, limits: &Value, drives: usize, duration_s: f64) {
     let label = run["label"].as_str().unwrap_or("?");
     assert_eq!(run["zero_loss"], true, "{label} lost samples: {run}");
     let samples = f(&run["producer"], "samples");
@@ -81,15 +82,21 @@ fn check_run(run: &Value, drives: usize, duration_s: f64) {
         all > 0.0 && (parts - all).abs() <= 1e-6 * all.max(1.0),
         "{label}: {cpu}"
     );
-    // The verdict's three rules (cabinet.rs): no loss, young estimates, and the producer
-    // kept its rate. A shared CI machine may break the last one; the test only checks that
-    // the verdict follows from the figures it reports.
+    // The verdict's three rules, with the limits the report names: no loss, young
+    // estimates, and the producer kept its rate. A shared CI machine may break the last
+    // one; the test only checks that the verdict follows from the figures it reports.
     let rate_hz = f(run, "achieved_rate_hz");
     assert!(
         rate_hz > 0.0 && rate_hz <= 1.01 * RATE_HZ,
         "{label}: {rate_hz} Hz"
     );
-    let holds = run["zero_loss"] == true && p99 <= 1000.0 && rate_hz >= 0.99 * RATE_HZ;
+    let (age_limit_us, rate_fraction) = (
+        f(limits, "age_p99_limit_us"),
+        f(limits, "min_rate_fraction"),
+    );
+    assert!(rate_fraction > 0.0, "{limits}");
+    let holds =
+        run["zero_loss"] == true && p99 <= age_limit_us && rate_hz >= rate_fraction * RATE_HZ;
     assert_eq!(run["holds"], holds, "{label}: {run}");
 }
 
@@ -125,7 +132,7 @@ fn several_drives_every_strategy_on_both_transports_lose_nothing() {
         assert!(labels.contains(&l), "{l} missing from {labels:?}");
     }
     for run in runs {
-        check_run(run, 3, 2.0);
+        check_run(run, &json, 3, 2.0);
     }
     // The notifying strategies notify, the timer does not.
     for run in runs {
@@ -188,7 +195,7 @@ fn capacity_search_reports_the_largest_count_that_held() {
                 let at = &row["at_max"];
                 assert_eq!(at["holds"], true, "{row}");
                 assert_eq!(f(&at["spec"], "drives"), max, "{row}");
-                check_run(at, max as usize, 1.0);
+                check_run(at, &json, max as usize, 1.0);
             }
             None => assert_eq!(f(row, "first_failing_drives"), 1.0, "{row}"),
         }

@@ -33,6 +33,10 @@ pub struct CabinetSummary {
     pub params: StrategyParams,
     /// The capacity criterion: estimate age p99 at the subscriber, µs (and zero loss).
     pub age_p99_limit_us: f64,
+    /// The rate criterion: the share of the nominal rate the producer must keep (reports
+    /// older than the rule read 0: judged without it).
+    #[serde(default)]
+    pub min_rate_fraction: f64,
     pub runs: Vec<CabinetResult>,
     /// `--capacity` only.
     pub capacity: Vec<CapacityRow>,
@@ -78,6 +82,7 @@ impl CabinetSummary {
             started_unix_s,
             params,
             age_p99_limit_us: AGE_P99_LIMIT_US,
+            min_rate_fraction: super::cabinet::MIN_RATE_FRACTION,
             runs,
             capacity,
             capacity_ratios,
@@ -130,7 +135,7 @@ pub fn markdown(s: &CabinetSummary) -> String {
         s.machine.cpu_model,
         s.machine.kernel,
         s.age_p99_limit_us,
-        100.0 * super::cabinet::MIN_RATE_FRACTION
+        100.0 * s.min_rate_fraction
     );
     if let Some(f) = &s.floor {
         let _ = writeln!(
