@@ -71,6 +71,7 @@ pub mod csv_io;
 pub mod error;
 pub mod mdf_io;
 pub mod parquet_io;
+mod parquet_pages;
 pub mod schema;
 
 use std::fs::File;

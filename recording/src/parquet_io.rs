@@ -23,7 +23,10 @@ use arrow_array::types::{
 use arrow_array::{Array, ArrayRef, Float64Array, RecordBatch};
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::ArrowWriter;
-use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
+use parquet::arrow::arrow_reader::{
+    ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReader,
+    ParquetRecordBatchReaderBuilder,
+};
 use parquet::basic::Compression;
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
@@ -31,6 +34,7 @@ use pmtemp_tables::recording::Recording;
 
 use crate::csv_io::channels_matching;
 use crate::error::{Location, RecordingError};
+use crate::parquet_pages::check_page_sizes;
 use crate::schema::{Builder, Checker, Mode, Plan, ReadOptions, validate_for_writing};
 
 /// Rows per row group the writer uses, and per batch the reader decodes.
@@ -97,10 +101,17 @@ impl ParquetReader {
         opts: &ReadOptions,
     ) -> Result<Self, RecordingError> {
         let file_len = input.len();
-        let builder = decoder_guarded("damaged footer", || {
-            ParquetRecordBatchReaderBuilder::try_new(input)
+        let footer = decoder_guarded("damaged footer", || {
+            ArrowReaderMetadata::load(&input, ArrowReaderOptions::default())
         })
         .map_err(|e| parquet_error(path, e))?;
+        check_page_sizes(&input, footer.metadata()).map_err(|e| {
+            bad(
+                path,
+                format!("damaged Parquet file: {e}; copy it again or re-export it"),
+            )
+        })?;
+        let builder = ParquetRecordBatchReaderBuilder::new_with_metadata(input, footer);
         let claimed_rows = builder.metadata().file_metadata().num_rows();
         let metadata: Vec<(String, String)> = builder
             .metadata()
