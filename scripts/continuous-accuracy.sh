@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Needs python3 (to format the JSON summaries). Reproduces the README's continuous-estimation table (issue 12): simulates the
+# Needs python3 (to format the JSON summaries). Reproduces docs/RESULTS.md's table "Every table kind, every recording": simulates the
 # calibration set, the thermal-identification run and the duty-cycle recordings,
 # calibrates (with and without the thermal model), diagnoses the thermal-identification
 # run together with a heat run of the inverter (`heat-run`: the heatsink swept 25..105 °C,

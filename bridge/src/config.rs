@@ -91,8 +91,8 @@ fn default_rate() -> f64 {
     10.0
 }
 fn default_poll() -> f64 {
-    // 1 ms cost 2.3-3.1 % of a core for 4 drives at 20 kHz on the loaded 2-core VM, 2 ms
-    // 1.7-1.8 % (issue 17: at most 2 %); the alarm delay it adds stays within 2 ms.
+    // 1 ms costs 2.3-3.1 % of a core for 4 drives at 20 kHz on a loaded 2-vCPU machine, 2 ms
+    // 1.7-1.8 % (the budget is 2 %); the alarm delay it adds stays within 2 ms.
     2.0
 }
 fn default_alarm_buffer() -> usize {

@@ -46,7 +46,7 @@ pub fn session_config(
         // An express message takes a batch of its own, and Zenoh's default of 2 batches
         // for the real-time queue made the third of a cabinet's simultaneous alarms (every
         // drive goes stale at once) wait in `put` until the send thread had written the
-        // first two and been woken again: 6 ms on the test VM (issue 17, perf sched). 16
+        // first two and been woken again: 6 ms on a 2-vCPU test machine (perf sched). 16
         // is Zenoh's maximum; the batches are allocated only when used.
         set("transport/link/tx/queue/size/real_time", "16".into())?;
     }

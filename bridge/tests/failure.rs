@@ -1,4 +1,4 @@
-//! The bridge's failure changes nothing for the cabinet (issue 17): a protection client
+//! The bridge's failure changes nothing for the cabinet: a protection client
 //! (`pmtemp_client::Client` with its production freshness limit) reads a live daemon
 //! while a bridge comes, is killed with `kill -9`, is replaced, and the Zenoh router (the
 //! network) is killed and comes back. Throughout, the client's readings stay fresh, the
@@ -28,8 +28,8 @@ struct Seen {
 }
 
 /// Older data is stale. 2.5 × the production limit (100 ms): the producer, a process
-/// this test does not judge, stalled 100 ms at SCHED_FIFO 45 on the loaded 2-core VM and
-/// made one reading stale with no bridge involved (session 10). A bridge that held the
+/// this test does not judge, can stall 100 ms at SCHED_FIFO 45 on a loaded 2-vCPU machine
+/// and make one reading stale with no bridge involved. A bridge that held the
 /// daemon up would also show as lost samples or a state other than Running, asserted
 /// below.
 const MAX_AGE: Duration = Duration::from_millis(250);

@@ -230,7 +230,7 @@ fn two_cabinets_one_router_every_drive_seen_no_alarm_lost_across_a_router_restar
     let p50: f64 = field(&summary, "latency_p50_ms=")
         .and_then(|v| v.parse().ok())
         .unwrap_or_else(|| panic!("no alarm latency measured\n{}", diag()));
-    // Issue 17 wants p99 10 ms; the test only catches a broken or slow path, by the
+    // The alarm path's goal is p99 10 ms; the test only catches a broken or slow path, by the
     // median: with some 30-50 measured alarms a run p99 is the maximum, and one stall
     // of this shared 2-core machine decides it (one run: p50 2.9 ms, p99 836 ms, a
     // Stale alarm whose estimate waited out a whole-VM stall; an earlier bound of 200 ms

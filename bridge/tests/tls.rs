@@ -7,7 +7,7 @@
 //! of `cab-3` does, although its bridge is connected and raises alarms.
 //!
 //! Needs the TLS transport: `cargo test --release -p pmtemp-bridge --features tls --test
-//! tls` (not part of the default build, see README).
+//! tls` (not part of the default build, see docs/OPERATIONS.md).
 
 mod support;
 

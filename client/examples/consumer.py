@@ -201,7 +201,7 @@ def main() -> int:
             if sample is None:
                 break
             # The element count is the header's: `payload().number_of_elements` is the
-            # byte count in the 0.10 Python bindings (iceoryx2 issue #1533).
+            # byte count in the 0.10 Python bindings (eclipse-iceoryx/iceoryx2#1533).
             n = sample.header.number_of_elements
             # Copy out before the sample is released: the slice points into shared memory.
             e = TemperatureEstimate.from_buffer_copy(sample.payload()[n - 1]) if n else None

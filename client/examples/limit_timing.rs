@@ -1,4 +1,4 @@
-//! Where a refused connect spends its time (issue 18): a stand-in daemon's services with
+//! Where a refused connect spends its time: a stand-in daemon's services with
 //! every subscriber slot taken (16 nodes, as 16 clients), then each step of a connect
 //! timed on its own, with and without iceoryx2's automatic dead-node scans, and then
 //! `Client::connect` and a waiting client's `latest()` as a whole.

@@ -608,7 +608,7 @@ fn a_client_beyond_the_subscriber_limit_is_refused_at_once_naming_the_holders() 
     assert!(Client::connect(0, &config_patient(&ns)).is_ok());
 }
 
-/// Issue 18: a client that was waiting for the daemon and loses the race for the last
+/// A client that was waiting for the daemon and loses the race for the last
 /// slot does not stay `NoEstimator` silently: `last_error()` names the limit, `latest()`
 /// keeps answering (its retries only look at the port counts; the worst call is printed,
 /// not asserted: timing belongs in a measurement, see `cargo run --example limit_timing`),

@@ -510,7 +510,7 @@ fn c_error_codes_name_layout_and_settings_apart() {
     assert!(msg.contains("settings this client cannot use"), "{msg}");
 }
 
-/// Issue 18: a C client beyond the subscriber limit gets `PMTEMP_ERR_PORT_LIMIT` at once,
+/// A C client beyond the subscriber limit gets `PMTEMP_ERR_PORT_LIMIT` at once,
 /// with a message naming the limit and the holders; never `PMTEMP_ERR_CONNECT`, never a
 /// handle that reads `NO_ESTIMATOR` silently.
 #[test]

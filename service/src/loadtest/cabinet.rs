@@ -5,7 +5,7 @@
 //! - one producer (`pmtemp produce --drives N`) publishes N drives at the rate each, one
 //!   sample per drive per period. One process, because that is how a cabinet PC gets its
 //!   drives' data (one fieldbus master receiving every drive's frame per cycle), and
-//!   because on this VM a wake-up costs about 27 µs of CPU: N producer processes would
+//!   because on a 2-vCPU KVM guest a wake-up costs about 27 µs of CPU: N producer processes would
 //!   pay N × 20 000 of them per second, more than the whole machine from N = 2.
 //! - one daemon (`pmtemp serve`, N `[[drives]]` entries: the daemon has always served
 //!   several drives from one thread) with the strategy's wait and the producer's notify:

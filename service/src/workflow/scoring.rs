@@ -5,7 +5,7 @@
 //! within the estimator's own hold-off after a step are not scored), per speed and per
 //! current region, with coverage = valid steady samples / steady samples.
 //!
-//! Continuous operation (issue 12) is scored over *every* sample as well, in
+//! Continuous operation is scored over *every* sample as well, in
 //! `continuous` of the `--json` output ([`ContinuousScore`]) and in the text summary:
 //!
 //! | key | meaning |
