@@ -36,6 +36,8 @@ enum Command {
     Watch(cmd::watch::Args),
     /// Latency load test of producer, daemon and subscriber as separate processes.
     Loadtest(cmd::loadtest::Args),
+    /// Family of machines: write a machine's bench, score its estimates, report.
+    Family(cmd::family::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -51,6 +53,7 @@ fn main() -> std::process::ExitCode {
         Command::Serve(a) => cmd::serve::run(a),
         Command::Watch(a) => cmd::watch::run(a),
         Command::Loadtest(a) => cmd::loadtest::run(a),
+        Command::Family(a) => cmd::family::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

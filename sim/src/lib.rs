@@ -91,6 +91,7 @@
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod family;
 pub mod plant;
 pub mod scenario;
 pub mod signal;

@@ -6,6 +6,7 @@ pub mod convert;
 pub mod demo;
 pub mod diagnose;
 pub mod estimate;
+pub mod family;
 pub mod loadtest;
 pub mod produce;
 pub mod serve;

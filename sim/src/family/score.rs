@@ -1,0 +1,475 @@
+//! Scores of one scored run of a family machine, from the estimates `pmtemp estimate`
+//! wrote and the true magnet temperature the simulator recorded, and the targets they
+//! are held to.
+//!
+//! | score | over | target |
+//! |---|---|---|
+//! | `within_1_sigma`, `within_2_sigma` | every sample with an estimate and an error bar (σ = `uncertainty_c`), VALID or not | 55–85 %, 90–98.5 % |
+//! | `max_abs_valid_error_c` | VALID samples | ≤ 3 °C |
+//! | `coverage_at_speed` | samples with \|ωe\| ≥ the estimator's `min_speed_rad_s` | NdFeB ≥ 95 %, at 2 kHz ≥ 90 %; none for SmCo |
+//! | `join.valid_beyond_3_sigma` | VALID samples with \|error\| > max(3σ, 2 °C), the whole joined run | none |
+//! | `join.valid_again_s` | from the first sample after the gap to the first VALID sample at speed | ≤ 1 s |
+//! | `join.inconsistent_after_s` | from the first sample after the gap to the first with `INCONSISTENT` | ≤ 0.2 s (n/a while the estimator has no such flag) |
+
+use super::bench::ScoredRun;
+use super::{FamilyMachine, MagnetKind};
+use serde::{Deserialize, Serialize};
+
+/// VALID bit of the estimate flags.
+const VALID: u32 = pmtemp_shared::flags::VALID;
+/// An error this small is never called inconsistent with the error bar, °C.
+const JOIN_ERROR_FLOOR_C: f64 = 2.0;
+/// Error bars a VALID sample of a joined run may be off by.
+const JOIN_SIGMAS: f64 = 3.0;
+
+/// The bit of the flag called `name` in [`pmtemp_shared::flags::FLAG_NAMES`], if the
+/// estimator has one.
+pub fn flag_bit(name: &str) -> Option<u32> {
+    pmtemp_shared::flags::FLAG_NAMES
+        .iter()
+        .find(|(_, n)| *n == name)
+        .map(|(bit, _)| *bit)
+}
+
+/// One row of `pmtemp estimate --out`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EstimateRow {
+    /// Time, s.
+    pub t_s: f64,
+    /// Filtered estimate, °C; NaN where there is none.
+    pub t_magnet_c: f64,
+    /// Error bar σ, °C; NaN where there is none.
+    pub uncertainty_c: f64,
+    /// Flag bits.
+    pub flags: u32,
+}
+
+/// The samples a run is scored on: what the simulator recorded next to the estimates.
+#[derive(Debug, Clone, Copy)]
+pub struct Truth<'a> {
+    /// Time, s (must equal the estimates' times row by row).
+    pub t_s: &'a [f64],
+    /// Electrical speed as recorded, rad/s.
+    pub omega_e_rad_s: &'a [f64],
+    /// True magnet temperature, °C.
+    pub t_magnet_c: &'a [f64],
+}
+
+/// How the estimator did across the gap of a joined run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct JoinScore {
+    /// Time of the first sample after the gap, s.
+    pub jump_at_s: f64,
+    /// Gap, s.
+    pub gap_s: f64,
+    /// Magnet temperature jump, K.
+    pub jump_k: f64,
+    /// VALID samples with |error| > max(3σ, 2 °C), whole run.
+    pub valid_beyond_3_sigma: usize,
+    /// Time from the jump to the first VALID sample at speed, s; `None`: never.
+    pub valid_again_s: Option<f64>,
+    /// Whether the estimator has an `INCONSISTENT` flag at all.
+    pub inconsistent_flag_known: bool,
+    /// Time from the jump to the first sample flagged `INCONSISTENT`, s; `None`: never
+    /// (or no such flag).
+    pub inconsistent_after_s: Option<f64>,
+}
+
+/// The scores of one run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RunScore {
+    /// Rows.
+    pub samples: usize,
+    /// Rows with a finite estimate and error bar.
+    pub estimated: usize,
+    /// Share of the estimated rows with |error| ≤ σ.
+    pub within_1_sigma: Option<f64>,
+    /// Share of the estimated rows with |error| ≤ 2σ.
+    pub within_2_sigma: Option<f64>,
+    /// Rows flagged VALID.
+    pub valid: usize,
+    /// Share of the VALID rows with |error| ≤ σ.
+    pub valid_within_1_sigma: Option<f64>,
+    /// Share of the VALID rows with |error| ≤ 2σ.
+    pub valid_within_2_sigma: Option<f64>,
+    /// Largest |error| of a VALID row, °C.
+    pub max_abs_valid_error_c: Option<f64>,
+    /// RMS error of the VALID rows, °C.
+    pub rms_valid_error_c: Option<f64>,
+    /// Mean σ of the VALID rows, °C.
+    pub mean_valid_sigma_c: Option<f64>,
+    /// Rows at speed (|ωe| ≥ `min_speed_rad_s`).
+    pub at_speed: usize,
+    /// Share of the rows at speed flagged VALID.
+    pub coverage_at_speed: Option<f64>,
+    /// The joined run's figures.
+    pub join: Option<JoinScore>,
+}
+
+/// Why a run cannot be scored.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ScoreError {
+    /// Estimates and recording differ in length.
+    #[error(
+        "{estimates} estimate rows for {samples} recorded samples: the estimates are not of this recording"
+    )]
+    Rows {
+        /// Estimate rows.
+        estimates: usize,
+        /// Recorded samples.
+        samples: usize,
+    },
+    /// A row's time differs.
+    #[error(
+        "row {row}: estimate at t = {estimate_s} s, recording at t = {recorded_s} s: the estimates are not of this recording"
+    )]
+    Time {
+        /// 0-based row.
+        row: usize,
+        /// The estimate's time, s.
+        estimate_s: f64,
+        /// The recording's time, s.
+        recorded_s: f64,
+    },
+    /// A recorded channel is shorter than `t_s`.
+    #[error("the recording's speed or true-temperature channel is not one value per row")]
+    Channels,
+}
+
+/// Share of `hits` in `n`, `None` for none.
+fn share(hits: usize, n: usize) -> Option<f64> {
+    (n > 0).then(|| hits as f64 / n as f64)
+}
+
+#[derive(Default)]
+struct Tally {
+    estimated: usize,
+    within: [usize; 2],
+    valid: usize,
+    valid_within: [usize; 2],
+    max_abs_c: Option<f64>,
+    sum_sq: f64,
+    sum_sigma: f64,
+    at_speed: usize,
+    valid_at_speed: usize,
+}
+
+impl Tally {
+    fn add(&mut self, e: &EstimateRow, truth_c: f64, at_speed: bool) {
+        let valid = e.flags & VALID != 0;
+        let error = e.t_magnet_c - truth_c;
+        let scored = error.is_finite() && e.uncertainty_c.is_finite();
+        let inside = |k: f64| usize::from(error.abs() <= k * e.uncertainty_c);
+        if scored {
+            self.estimated += 1;
+            self.within[0] += inside(1.0);
+            self.within[1] += inside(2.0);
+        }
+        if valid && scored {
+            self.valid += 1;
+            self.valid_within[0] += inside(1.0);
+            self.valid_within[1] += inside(2.0);
+            self.max_abs_c = Some(self.max_abs_c.unwrap_or(0.0).max(error.abs()));
+            self.sum_sq += error * error;
+            self.sum_sigma += e.uncertainty_c;
+        }
+        if at_speed {
+            self.at_speed += 1;
+            self.valid_at_speed += usize::from(valid);
+        }
+    }
+}
+
+/// Checks that `estimates` are row by row of the recording in `truth`.
+fn check_rows(estimates: &[EstimateRow], truth: &Truth) -> Result<(), ScoreError> {
+    let n = truth.t_s.len();
+    if estimates.len() != n {
+        return Err(ScoreError::Rows {
+            estimates: estimates.len(),
+            samples: n,
+        });
+    }
+    if truth.omega_e_rad_s.len() != n || truth.t_magnet_c.len() != n {
+        return Err(ScoreError::Channels);
+    }
+    // The estimate CSV keeps four decimals of t_s.
+    if let Some(row) = (0..n).find(|&i| (estimates[i].t_s - truth.t_s[i]).abs() > 1e-3) {
+        return Err(ScoreError::Time {
+            row,
+            estimate_s: estimates[row].t_s,
+            recorded_s: truth.t_s[row],
+        });
+    }
+    Ok(())
+}
+
+/// Scores one run; `join_at_s` (the first sample after the gap) for a joined run.
+pub fn score_run(
+    estimates: &[EstimateRow],
+    truth: &Truth,
+    min_speed_rad_s: f64,
+    join: Option<(f64, f64, f64)>,
+) -> Result<RunScore, ScoreError> {
+    check_rows(estimates, truth)?;
+    let mut t = Tally::default();
+    for (i, e) in estimates.iter().enumerate() {
+        let at_speed = truth.omega_e_rad_s[i].abs() >= min_speed_rad_s;
+        t.add(e, truth.t_magnet_c[i], at_speed);
+    }
+    let join = join.map(|(jump_at_s, gap_s, jump_k)| JoinScore {
+        jump_at_s,
+        gap_s,
+        jump_k,
+        ..score_join(estimates, truth, min_speed_rad_s, jump_at_s)
+    });
+    Ok(RunScore {
+        samples: estimates.len(),
+        estimated: t.estimated,
+        within_1_sigma: share(t.within[0], t.estimated),
+        within_2_sigma: share(t.within[1], t.estimated),
+        valid: t.valid,
+        valid_within_1_sigma: share(t.valid_within[0], t.valid),
+        valid_within_2_sigma: share(t.valid_within[1], t.valid),
+        max_abs_valid_error_c: t.max_abs_c,
+        rms_valid_error_c: (t.valid > 0).then(|| (t.sum_sq / t.valid as f64).sqrt()),
+        mean_valid_sigma_c: (t.valid > 0).then(|| t.sum_sigma / t.valid as f64),
+        at_speed: t.at_speed,
+        coverage_at_speed: share(t.valid_at_speed, t.at_speed),
+        join,
+    })
+}
+
+fn score_join(
+    estimates: &[EstimateRow],
+    truth: &Truth,
+    min_speed_rad_s: f64,
+    jump_at_s: f64,
+) -> JoinScore {
+    let beyond = |i: usize, e: &EstimateRow| {
+        let error = (e.t_magnet_c - truth.t_magnet_c[i]).abs();
+        e.flags & VALID != 0 && error > (JOIN_SIGMAS * e.uncertainty_c).max(JOIN_ERROR_FLOOR_C)
+    };
+    let valid_beyond_3_sigma = estimates
+        .iter()
+        .enumerate()
+        .filter(|&(i, e)| beyond(i, e))
+        .count();
+    // The first row at or after the jump (times are compared with the CSV's rounding).
+    let after = |i: &usize| truth.t_s[*i] >= jump_at_s - 1e-4;
+    let first_after = |pred: &dyn Fn(usize) -> bool| {
+        (0..estimates.len())
+            .filter(after)
+            .find(|&i| pred(i))
+            .map(|i| (truth.t_s[i] - jump_at_s).max(0.0))
+    };
+    let valid_again_s = first_after(&|i| {
+        estimates[i].flags & VALID != 0 && truth.omega_e_rad_s[i].abs() >= min_speed_rad_s
+    });
+    let inconsistent = flag_bit("INCONSISTENT");
+    let inconsistent_after_s =
+        inconsistent.and_then(|bit| first_after(&|i| estimates[i].flags & bit != 0));
+    JoinScore {
+        jump_at_s,
+        gap_s: 0.0,
+        jump_k: 0.0,
+        valid_beyond_3_sigma,
+        valid_again_s,
+        inconsistent_flag_known: inconsistent.is_some(),
+        inconsistent_after_s,
+    }
+}
+
+/// A target's verdict on one machine.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Verdict {
+    /// Met.
+    Pass,
+    /// Missed (or the score is missing where it is required).
+    Fail,
+    /// Does not apply to this machine, or the estimator lacks what it needs.
+    Na,
+}
+
+/// A target a score is held to.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Target {
+    /// Key, `<run>.<score>`: what the test's list of enforced targets names.
+    pub name: &'static str,
+    /// The run it is about.
+    pub run: ScoredRun,
+    /// The rule, for the report.
+    pub rule: &'static str,
+}
+
+/// Every target, in report order.
+pub const TARGETS: [Target; 11] = [
+    Target {
+        name: "steady.within_1_sigma",
+        run: ScoredRun::Steady,
+        rule: "55-85 % of estimates within 1 sigma",
+    },
+    Target {
+        name: "steady.within_2_sigma",
+        run: ScoredRun::Steady,
+        rule: "90-98.5 % within 2 sigma",
+    },
+    Target {
+        name: "steady.max_error",
+        run: ScoredRun::Steady,
+        rule: "max |error| of VALID <= 3 degC",
+    },
+    Target {
+        name: "steady.coverage",
+        run: ScoredRun::Steady,
+        rule: "VALID at speed >= 95 % (NdFeB), >= 90 % at 2 kHz",
+    },
+    Target {
+        name: "cycle.within_1_sigma",
+        run: ScoredRun::Cycle,
+        rule: "55-85 % of estimates within 1 sigma",
+    },
+    Target {
+        name: "cycle.within_2_sigma",
+        run: ScoredRun::Cycle,
+        rule: "90-98.5 % within 2 sigma",
+    },
+    Target {
+        name: "cycle.max_error",
+        run: ScoredRun::Cycle,
+        rule: "max |error| of VALID <= 3 degC",
+    },
+    Target {
+        name: "cycle.coverage",
+        run: ScoredRun::Cycle,
+        rule: "VALID at speed >= 95 % (NdFeB), >= 90 % at 2 kHz",
+    },
+    Target {
+        name: "joined.no_valid_beyond_3_sigma",
+        run: ScoredRun::Joined,
+        rule: "no VALID sample with |error| > max(3 sigma, 2 degC)",
+    },
+    Target {
+        name: "joined.valid_again",
+        run: ScoredRun::Joined,
+        rule: "VALID again at speed <= 1 s after the jump",
+    },
+    Target {
+        name: "joined.inconsistent",
+        run: ScoredRun::Joined,
+        rule: "INCONSISTENT <= 0.2 s after the jump (n/a without the flag)",
+    },
+];
+
+/// The VALID coverage a machine must reach at speed; `None` for SmCo, whose error bar
+/// is three times wider per volt and may rightly stay above the VALID limit.
+pub fn coverage_target(m: &FamilyMachine) -> Option<f64> {
+    match m.magnet {
+        MagnetKind::Smco => None,
+        MagnetKind::Ndfeb if m.sample_rate_hz <= 2000.0 => Some(0.90),
+        MagnetKind::Ndfeb => Some(0.95),
+    }
+}
+
+fn within(v: Option<f64>, lo: f64, hi: f64) -> Verdict {
+    match v {
+        Some(v) if (lo..=hi).contains(&v) => Verdict::Pass,
+        _ => Verdict::Fail,
+    }
+}
+
+fn at_most(v: Option<f64>, limit: f64) -> Verdict {
+    within(v, f64::NEG_INFINITY, limit)
+}
+
+/// The verdict of `target` on machine `m` with the score of its run.
+pub fn verdict(target: &Target, m: &FamilyMachine, s: &RunScore) -> Verdict {
+    let suffix = target.name.split_once('.').map_or("", |(_, k)| k);
+    let join = s.join.as_ref();
+    match suffix {
+        "within_1_sigma" => within(s.within_1_sigma, 0.55, 0.85),
+        "within_2_sigma" => within(s.within_2_sigma, 0.90, 0.985),
+        "max_error" => at_most(s.max_abs_valid_error_c, 3.0),
+        "coverage" => match coverage_target(m) {
+            None => Verdict::Na,
+            Some(min) => within(s.coverage_at_speed, min, 1.0),
+        },
+        "no_valid_beyond_3_sigma" => match join {
+            Some(j) if j.valid_beyond_3_sigma == 0 => Verdict::Pass,
+            _ => Verdict::Fail,
+        },
+        "valid_again" => at_most(join.and_then(|j| j.valid_again_s), 1.0),
+        "inconsistent" => match join {
+            Some(j) if !j.inconsistent_flag_known => Verdict::Na,
+            j => at_most(j.and_then(|j| j.inconsistent_after_s), 0.2),
+        },
+        _ => Verdict::Na,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(t_s: f64, est: f64, sigma: f64, flags: u32) -> EstimateRow {
+        EstimateRow {
+            t_s,
+            t_magnet_c: est,
+            uncertainty_c: sigma,
+            flags,
+        }
+    }
+
+    #[test]
+    fn shares_coverage_and_join_times() {
+        let t_s = [0.0, 0.1, 0.2, 0.3, 1.3, 1.4, 1.5];
+        let omega = [300.0, 300.0, 100.0, 300.0, 300.0, 300.0, 300.0];
+        let truth_c = [50.0, 50.0, 50.0, 50.0, 90.0, 90.0, 90.0];
+        let inconsistent = flag_bit("INCONSISTENT").unwrap_or(0);
+        let est = [
+            row(0.0, 50.5, 1.0, VALID),
+            row(0.1, 51.5, 1.0, VALID),
+            row(0.2, f64::NAN, f64::NAN, 0),
+            row(0.3, 52.5, 1.0, VALID),
+            row(1.3, 50.0, 1.0, VALID),
+            row(1.4, 60.0, 5.0, inconsistent),
+            row(1.5, 89.0, 1.0, VALID),
+        ];
+        let truth = Truth {
+            t_s: &t_s,
+            omega_e_rad_s: &omega,
+            t_magnet_c: &truth_c,
+        };
+        let s = score_run(&est, &truth, 200.0, Some((1.3, 1.0, 40.0))).unwrap();
+        assert_eq!((s.samples, s.estimated, s.valid, s.at_speed), (7, 6, 5, 6));
+        assert_eq!(s.within_1_sigma, Some(2.0 / 6.0));
+        assert_eq!(s.coverage_at_speed, Some(5.0 / 6.0));
+        assert_eq!(s.max_abs_valid_error_c, Some(40.0));
+        let j = s.join.unwrap();
+        assert_eq!(j.valid_beyond_3_sigma, 1);
+        assert_eq!(j.valid_again_s, Some(0.0));
+        if j.inconsistent_flag_known {
+            assert!((j.inconsistent_after_s.unwrap() - 0.1).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn foreign_estimates_are_refused() {
+        let t_s = [0.0, 0.1];
+        let truth = Truth {
+            t_s: &t_s,
+            omega_e_rad_s: &[0.0, 0.0],
+            t_magnet_c: &[20.0, 20.0],
+        };
+        let one = [row(0.0, 20.0, 1.0, VALID)];
+        assert!(matches!(
+            score_run(&one, &truth, 200.0, None),
+            Err(ScoreError::Rows { .. })
+        ));
+        let shifted = [row(0.0, 20.0, 1.0, VALID), row(0.5, 20.0, 1.0, VALID)];
+        assert!(matches!(
+            score_run(&shifted, &truth, 200.0, None),
+            Err(ScoreError::Time { row: 1, .. })
+        ));
+    }
+}
