@@ -7,9 +7,10 @@
 //!   on a line without a URL: a reference such as `owner/repo#123` or an `https://`
 //!   link says where the issue lives and is fine;
 //! - the phrase made of "this" and "VM" (say which machine, as `docs/RESULTS.md` does);
-//! - absolute paths of the machine the tree is built on: the repository root's parent
-//!   directory, and the home and work directories of a typical build machine (a slash,
-//!   one of `work`, `root` or `home`, a slash).
+//! - absolute paths of the machine the tree is built on: the checkout's own path, its
+//!   parent directory (unless that is a system directory such as `/tmp`, which the
+//!   documentation names for its own sake), and the home and work directories of a
+//!   typical build machine (a slash, one of `work`, `root` or `home`, a slash).
 //!
 //! Each failure names file:line. History belongs in `CHANGELOG.md`, figures with their
 //! date and machine in `docs/RESULTS.md`. The patterns are assembled at run time so that
@@ -111,9 +112,19 @@ fn forbidden_paths(root: &Path) -> Vec<String> {
         .iter()
         .map(|dir| format!("/{dir}/"))
         .collect();
+    // The checkout itself, wherever it is.
+    let own = root.to_string_lossy().trim_end_matches('/').to_string();
+    if !own.is_empty() {
+        paths.push(format!("{own}/"));
+    }
+    // Its parent, unless that is a system directory the documentation names for its own
+    // sake (`/tmp/iceoryx2`, `/dev/shm`): a checkout in /tmp must not fail on those.
+    const SYSTEM_DIRS: [&str; 10] = [
+        "", "/tmp", "/var/tmp", "/dev/shm", "/run", "/usr", "/opt", "/srv", "/etc", "/var",
+    ];
     if let Some(parent) = root.parent() {
         let parent = parent.to_string_lossy().trim_end_matches('/').to_string();
-        if !parent.is_empty() {
+        if !SYSTEM_DIRS.contains(&parent.as_str()) {
             paths.push(format!("{parent}/"));
         }
     }
@@ -224,11 +235,18 @@ fn the_matcher_finds_what_it_should_and_nothing_else() {
 }
 
 #[test]
-fn the_root_parent_is_among_the_forbidden_paths() {
+fn the_checkout_and_its_parent_are_among_the_forbidden_paths() {
     let root = repo_root();
     let paths = forbidden_paths(&root);
+    let own = format!("{}/", root.to_string_lossy().trim_end_matches('/'));
+    assert!(paths.contains(&own), "{paths:?} lacks {own}");
     if let Some(parent) = root.parent().filter(|p| p.parent().is_some()) {
-        let expected = format!("{}/", parent.to_string_lossy().trim_end_matches('/'));
-        assert!(paths.contains(&expected), "{paths:?} lacks {expected}");
+        let parent = parent.to_string_lossy().trim_end_matches('/').to_string();
+        let expected = format!("{parent}/");
+        let system = ["/tmp", "/var/tmp"].contains(&parent.as_str());
+        assert!(
+            system || paths.contains(&expected),
+            "{paths:?} lacks {expected}"
+        );
     }
 }
