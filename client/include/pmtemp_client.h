@@ -89,6 +89,10 @@ extern "C" {
 /* The thermal model carried the value (standstill, low speed, a transient, a gap); may
  * be VALID while uncertainty_c stays within the estimator's limit. */
 #define PMTEMP_FLAG_PREDICTED (1u << 8)
+/* The voltage model's latest measurements disagree with the estimate beyond three sigma
+ * (a jump across a gap, a remapped signal, tables that do not fit the motor); never set
+ * together with VALID. A lasting disagreement re-seeds the estimator from them. */
+#define PMTEMP_FLAG_INCONSISTENT (1u << 9)
 
 /* Same layout as pmtemp_shared::TemperatureEstimate (104 bytes). Times: CLOCK_MONOTONIC ns. */
 typedef struct pmtemp_estimate {

@@ -116,9 +116,14 @@ pub mod flags {
     /// whose `uncertainty_c` grows with the time since the last measurement; it may be
     /// `VALID` while that uncertainty stays within the estimator's limit.
     pub const PREDICTED: u32 = 1 << 8;
+    /// The voltage model's latest measurements disagree with the estimate by more than
+    /// three sigma (a jump across a gap, a remapped signal, tables that do not fit the
+    /// motor). Never set together with `VALID`. A disagreement that lasts re-seeds the
+    /// fusion filter from the measurements; the bit clears once they agree again.
+    pub const INCONSISTENT: u32 = 1 << 9;
 
     /// Every flag bit with its name, in bit order.
-    pub const FLAG_NAMES: [(u32, &str); 9] = [
+    pub const FLAG_NAMES: [(u32, &str); 10] = [
         (VALID, "VALID"),
         (LOW_SPEED, "LOW_SPEED"),
         (TRANSIENT, "TRANSIENT"),
@@ -128,6 +133,7 @@ pub mod flags {
         (SETTLING, "SETTLING"),
         (OUT_OF_ORDER, "OUT_OF_ORDER"),
         (PREDICTED, "PREDICTED"),
+        (INCONSISTENT, "INCONSISTENT"),
     ];
 
     /// Displays a flag set as `NAME|NAME`, `none` when empty, and unknown bits as hex

@@ -101,6 +101,7 @@
 //!   those of the last evaluated sample (0 before any).
 //! * `sequence` and `publish_timestamp_ns` are left 0 for the daemon to set.
 
+use crate::consistency::{ConsistencyMonitor, PROVISIONAL_MIN_SAMPLES, Verdict};
 use crate::extension::{ExtensionDvq, ExtensionError, ResolvedExtension, dead_time_dvq_v};
 use crate::fusion::{DEFAULT_RATE_PRIOR_K_PER_S, FusionFilter, ProcessNoise, ThermalInputs};
 use crate::model::{CalibratedModel, ModelError, ParameterSigma};
@@ -614,6 +615,10 @@ struct Fusion {
     rate_learnt_at: [f64; 2],
     output_c: f64,
     output_sigma_c: f64,
+    /// Whether the filter still fits its measurements.
+    consistency: ConsistencyMonitor,
+    /// Time of the last sample that reached the fusion side (0: none).
+    last_sample_ns: u64,
 }
 
 impl Fusion {
@@ -631,6 +636,8 @@ impl Fusion {
             rate_learnt_at: [f64::NAN; 2],
             output_c: f64::NAN,
             output_sigma_c: f64::NAN,
+            consistency: ConsistencyMonitor::new(),
+            last_sample_ns: 0,
         }
     }
 }
@@ -1274,6 +1281,11 @@ impl Estimator {
             self.run_filter(block.last_ns, &block);
         }
         let fu = &mut self.fusion;
+        if fu.last_sample_ns != 0 && ts > fu.last_sample_ns.saturating_add(self.fusion_interval_ns)
+        {
+            fu.consistency.after_break();
+        }
+        fu.last_sample_ns = ts;
         if fu.block.started && ts < fu.block.start_ns {
             // Time went backwards: this block's times mean nothing.
             fu.block = Block::default();
@@ -1284,6 +1296,7 @@ impl Estimator {
                 start_ns: ts,
                 ..Block::default()
             };
+            fu.consistency.block_started();
         }
         let b = &mut fu.block;
         b.samples += 1;
@@ -1297,6 +1310,9 @@ impl Estimator {
             b.usable_omega_sum_rad_s += e.omega_abs_rad_s;
             b.usable_id_sum_a += e.id_a;
             b.usable_iq_sum_a += e.iq_a;
+            if b.usable >= PROVISIONAL_MIN_SAMPLES && fu.filter.has_measured() {
+                judge_running_mean(&fu.filter, fu.block_var_k2, &mut fu.consistency, b);
+            }
         }
         if e.thermal_ok {
             b.omega_abs_sum_rad_s += e.omega_abs_rad_s;
@@ -1429,15 +1445,28 @@ impl Estimator {
                         / TRACKING_WINDOW_S,
                 );
                 let first = !fu.filter.has_measured();
-                fu.filter.update_magnet(mean_c, r, block_sigma, rho);
-                if first {
-                    // The prior's error is not a lag of the thermal model.
+                let normalised = fu.filter.update_magnet(mean_c, r, block_sigma, rho);
+                let verdict = if first {
+                    Verdict::Keep
+                } else {
+                    fu.consistency.on_measurement(normalised)
+                };
+                if verdict == Verdict::Reseed {
+                    // The state no longer fits: start again from this measurement
+                    // rather than defend the old state against every new one.
+                    fu.filter.reseed_magnet(mean_c, r, block_sigma);
+                    fu.consistency.reseeded();
+                }
+                if first || verdict == Verdict::Reseed {
+                    // The prior's (or the old state's) error is not a lag of the
+                    // thermal model.
                     fu.innovation_mean_c = 0.0;
                     fu.filter.set_lag_noise(0.0);
                 }
             } else {
                 fu.filter.start(mean_c, r, block_sigma, winding);
                 fu.innovation_mean_c = 0.0;
+                fu.consistency = ConsistencyMonitor::new();
             }
             fu.measured_at = at;
             fu.filter_time_ns = ts;
@@ -1486,8 +1515,12 @@ impl Estimator {
                 if ts.saturating_sub(fu.last_measurement_ns) > 2 * self.fusion_interval_ns {
                     bits |= flags::PREDICTED;
                 }
+                if fu.consistency.inconsistent() {
+                    bits |= flags::INCONSISTENT;
+                }
                 if fu.output_sigma_c <= self.config.max_valid_uncertainty_c
                     && bits & (flags::BAD_INPUT | flags::OUT_OF_ORDER) == 0
+                    && fu.consistency.allows_valid()
                 {
                     bits |= flags::VALID;
                 }
@@ -1568,6 +1601,28 @@ const TRACKING_WINDOW_S: f64 = 4.0;
 const LAG_NOISE_GAIN: f64 = 5.0;
 /// Gain of the block-variance average (about 20 blocks).
 const BLOCK_VAR_GAIN: f64 = 0.05;
+
+/// Judges the running mean of the block being collected against the filter's state,
+/// so that a jump is not `VALID` for the rest of the block it falls in.
+#[inline]
+fn judge_running_mean(
+    filter: &FusionFilter,
+    block_var_k2: f64,
+    consistency: &mut ConsistencyMonitor,
+    b: &Block,
+) {
+    let n = b.usable as f64;
+    let mean_c = b.raw_sum_c / n;
+    let sample_var = (b.raw_sq_sum_c2 / n - mean_c * mean_c).max(0.0) / n;
+    let block_var = if block_var_k2.is_finite() {
+        block_var_k2
+    } else {
+        sample_var
+    };
+    let r = sample_var.max(block_var).max(MIN_BLOCK_VAR_K2);
+    let innovation_var = filter.magnet_innovation_var_k2(r, b.sigma_sum_c / n);
+    consistency.judge_running_mean(mean_c - filter.magnet_c(), innovation_var);
+}
 
 /// Gain of a low-pass that starts as a growing-window mean: the n-th value gets
 /// weight 1/n until the low-pass's own gain is larger.

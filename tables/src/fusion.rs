@@ -277,8 +277,10 @@ impl FusionFilter {
     /// Measurement of the magnet temperature: z = Tm + g + l + noise of variance
     /// `r_k2`, where g + l has one-sigma `systematic_c` at this operating point and `rho`
     /// is the correlation of its local part with the last measurement's (1: the same
-    /// point, 0: unrelated).
-    pub fn update_magnet(&mut self, z_c: f64, r_k2: f64, systematic_c: f64, rho: f64) {
+    /// point, 0: unrelated). Returns the normalised innovation, (z − Tm)/√S with S the
+    /// innovation variance before any outlier down-weighting (NaN when it cannot be
+    /// formed): about standard normal while the filter and its error bar are right.
+    pub fn update_magnet(&mut self, z_c: f64, r_k2: f64, systematic_c: f64, rho: f64) -> f64 {
         let (shared_var, local_var) = split_systematic(systematic_c);
         self.move_consider(SHARED, shared_var, 1.0);
         self.move_consider(LOCAL, local_var, rho);
@@ -286,8 +288,22 @@ impl FusionFilter {
         h[TM] = 1.0;
         h[SHARED] = 1.0;
         h[LOCAL] = 1.0;
-        self.consider_update(&h, z_c - self.x[TM], r_k2, &[SHARED, LOCAL]);
+        let normalised = self.consider_update(&h, z_c - self.x[TM], r_k2, &[SHARED, LOCAL]);
         self.measured = true;
+        normalised
+    }
+
+    /// Innovation variance of a magnet measurement of random variance `r_k2` and
+    /// systematic one-sigma `systematic_c` at the last measurement's operating point,
+    /// K²: what a measurement's distance from the state is judged against before the
+    /// measurement is complete.
+    pub fn magnet_innovation_var_k2(&self, r_k2: f64, systematic_c: f64) -> f64 {
+        let (shared_var, local_var) = split_systematic(systematic_c);
+        let p = &self.p;
+        // Var(Tm + g + l) with the consider parameters of the new point: the part of
+        // the new g, l that the state is correlated with is the part it shares with
+        // the old ones, which is what `move_consider` keeps.
+        p[(TM, TM)] + shared_var + local_var + 2.0 * (p[(TM, SHARED)] + p[(TM, LOCAL)]) + r_k2
     }
 
     /// A consider parameter at the new operating point: of variance `new_var`, of which
@@ -313,6 +329,33 @@ impl FusionFilter {
         self.consider_update(&h, z_c - self.x[TW], r_k2, &[SHARED, LOCAL, TM, RATE]);
     }
 
+    /// Moves the magnet temperature to a measurement that the state no longer fits,
+    /// keeping the rest of the state: Tm becomes `tm_c` with the measurement's random
+    /// variance plus its systematic one, uncorrelated with the winding and the rate,
+    /// and the learnt rate is forgotten. Used when the measurements have disagreed with
+    /// the state for longer than an outlier lasts.
+    pub fn reseed_magnet(&mut self, tm_c: f64, tm_var_k2: f64, systematic_c: f64) {
+        if !self.ready {
+            return;
+        }
+        let (shared_var, local_var) = split_systematic(systematic_c);
+        for k in 0..5 {
+            self.p[(TM, k)] = 0.0;
+            self.p[(k, TM)] = 0.0;
+        }
+        self.x[TM] = tm_c;
+        self.p[(TM, TM)] = tm_var_k2 + shared_var + local_var;
+        self.move_consider(SHARED, shared_var, 0.0);
+        self.move_consider(LOCAL, local_var, 0.0);
+        self.p[(TM, SHARED)] = -shared_var;
+        self.p[(SHARED, TM)] = -shared_var;
+        self.p[(TM, LOCAL)] = -local_var;
+        self.p[(LOCAL, TM)] = -local_var;
+        self.x[RATE] = 0.0;
+        self.forget_rate();
+        self.measured = true;
+    }
+
     /// Schmidt update: the optimal gain for the estimated states, none for the
     /// consider parameters, and the Joseph form, which is the right covariance for a
     /// gain that is not the full Kalman gain.
@@ -322,12 +365,13 @@ impl FusionFilter {
         innovation: f64,
         r_k2: f64,
         not_updated: &[usize],
-    ) {
+    ) -> f64 {
         let ph = self.p * h;
         let mut s = h.dot(&ph) + r_k2;
         if !(s > 0.0) || !innovation.is_finite() {
-            return;
+            return f64::NAN;
         }
+        let normalised = innovation / s.sqrt();
         // Huber: an innovation beyond OUTLIER_SIGMAS counts as if it were that far out,
         // by a larger R. One block that straddles a current zero crossing, where the
         // tables' ΔVq is steepest, can read 10 K off with a one-sigma of 1.5 K.
@@ -347,6 +391,7 @@ impl FusionFilter {
         self.p = a * self.p * a.transpose() + k * k.transpose() * r_k2;
         // Keep P symmetric against rounding.
         self.p = (self.p + self.p.transpose()) * 0.5;
+        normalised
     }
 }
 

@@ -8,9 +8,11 @@
 //! * [`mod@sensitivity`]: partial derivatives of eq. (3) (Table 1), for uncertainty.
 //! * [`selection`]: combining several tables (§5.5, Fig. 6).
 //! * [`estimator`]: the per-sample estimator.
+//! * [`consistency`]: whether the fusion filter still fits its measurements.
 //! * [`model`], [`mod@file`]: the calibrated model and its file.
 
 pub mod calibration;
+pub mod consistency;
 pub mod diagnosis;
 pub mod estimator;
 pub mod extension;
