@@ -5,8 +5,8 @@
 //! Every run is scaled to the machine: speeds to its rated speed (never below
 //! [`super::MIN_BENCH_OMEGA_E_RAD_S`] electrical), currents to its rated current. The
 //! runs are seconds long so that a machine goes through in well under a minute: the
-//! calibration bench keeps the paper's five recordings with fewer speeds and shorter
-//! holds, and the thermal network runs `time_scale` times faster than real time where
+//! calibration bench keeps the built-in five recordings with fewer current levels, and
+//! the thermal network runs `time_scale` times faster than real time where
 //! the magnet is not scripted (thermal identification and the scored runs).
 
 use super::FamilyMachine;
@@ -50,7 +50,8 @@ const STEADY_POINTS: [(f64, f64, f64); 8] = [
 /// One run of a machine's bench.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BenchRun {
-    /// Stage 1: zero current at three speeds while the magnet warms 20 → 90 °C.
+    /// Stage 1: zero current at four speeds while the magnet warms 20 → 90 °C at about
+    /// 2 K/s, the built-in `backemf`'s pace.
     Backemf,
     /// Stages 2-3: staircases in the three sign conditions, magnet near 30 °C.
     Staircase30,
@@ -168,13 +169,16 @@ fn scripted(value_c: f64, wander_k: f64) -> Option<Signal> {
 }
 
 impl FamilyMachine {
-    /// The three calibrated speeds, min⁻¹: the lowest bench speed, the middle, rated.
-    pub fn bench_speeds_rpm(&self) -> [f64; 3] {
+    /// The four calibrated speeds, min⁻¹: geometric from the lowest bench speed (just
+    /// above the estimator's minimum, so that every speed it estimates at is
+    /// calibrated) to rated speed, denser where eq. (3) is most sensitive.
+    pub fn bench_speeds_rpm(&self) -> [f64; 4] {
         let hi = self.rated_speed_rpm;
-        let min_rpm = super::MIN_BENCH_OMEGA_E_RAD_S * 60.0
-            / (std::f64::consts::TAU * self.motor.pole_pairs as f64);
-        let lo = (0.3 * hi).max(min_rpm).min(hi).round();
-        [lo, (0.5 * (lo + hi)).round(), hi]
+        let lo = (super::MIN_BENCH_OMEGA_E_RAD_S * 60.0
+            / (std::f64::consts::TAU * self.motor.pole_pairs as f64))
+            .min(hi);
+        let ratio = (hi / lo).powf(1.0 / 3.0);
+        [lo, lo * ratio, lo * ratio * ratio, hi].map(|n| n.round())
     }
 
     fn amps(&self, fractions: &[f64]) -> Values {
@@ -238,10 +242,10 @@ impl FamilyMachine {
             Values(self.bench_speeds_rpm().to_vec()),
             Values::one(0.0),
             Values::one(0.0),
-            Span::Fixed(0.5),
+            Span::Fixed(0.6),
         );
         b.speed_ramp_s = 0.2;
-        b.repeat = 8;
+        b.repeat = 12;
         s.steps = vec![b];
         let end_s = s.duration_s();
         let sweep = Signal {
@@ -257,7 +261,7 @@ impl FamilyMachine {
             let f: Vec<f64> = STAIRCASE_LEVELS.iter().map(|l| sign * scale * l).collect();
             self.amps(&f)
         };
-        let hold = Span::Fixed(0.35);
+        let hold = Span::Fixed(0.5);
         s.steps = vec![
             block(
                 speeds.clone(),
@@ -325,7 +329,7 @@ impl FamilyMachine {
     }
 
     fn steady(&self, s: &mut Scenario) {
-        let [lo, _, hi] = self.bench_speeds_rpm();
+        let [lo, .., hi] = self.bench_speeds_rpm();
         s.steps = STEADY_POINTS
             .iter()
             .map(|&(at, id, iq)| {
@@ -487,6 +491,7 @@ impl FamilyMachine {
             .max(10.0)
             .round();
         let lowest_rpm = self.bench_speeds_rpm()[0];
+        let sig = |v: f64| super::round_significant(v, 4);
         format!(
             "# Family machine {index} ({magnet}): the nameplate, off the true plant as a real one is.\n\
              motor_id = \"pmtemp-family-{index}\"\n\
@@ -512,23 +517,23 @@ impl FamilyMachine {
             magnet = self.magnet.name(),
             pp = self.motor.pole_pairs,
             flux = n.flux_wb,
-            flux_lo = n.flux_wb * 0.9,
-            flux_hi = n.flux_wb * 1.1,
+            flux_lo = sig(n.flux_wb * 0.9),
+            flux_hi = sig(n.flux_wb * 1.1),
             beta = n.beta_per_k,
-            beta_lo = n.beta_per_k * 1.5,
-            beta_hi = n.beta_per_k * 0.5,
+            beta_lo = sig(n.beta_per_k * 1.5),
+            beta_hi = sig(n.beta_per_k * 0.5),
             ld = n.ld_h,
-            ld_lo = n.ld_h * 0.5,
-            ld_hi = n.ld_h * 1.5,
+            ld_lo = sig(n.ld_h * 0.5),
+            ld_hi = sig(n.ld_h * 1.5),
             lq = n.lq_h,
             ra = n.ra_ohm,
-            ra_lo = n.ra_ohm * 0.5,
-            ra_hi = n.ra_ohm * 2.0,
+            ra_lo = sig(n.ra_ohm * 0.5),
+            ra_hi = sig(n.ra_ohm * 2.0),
             dvq = dvq_bound_v,
-            zero = (0.01 * i).max(0.3),
+            zero = sig((0.01 * i).max(0.3)),
             region = (0.25 * i).round(),
             min_rpm = (0.8 * lowest_rpm).round(),
-            tol = (0.0075 * i).max(0.3),
+            tol = sig((0.0075 * i).max(0.3)),
             step = (i / 8.0).round().max(1.0),
         )
     }

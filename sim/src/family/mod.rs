@@ -215,7 +215,7 @@ fn log_uniform(rng: &mut ChaCha8Rng, [lo, hi]: [f64; 2]) -> f64 {
 }
 
 /// `v` rounded to `digits` significant digits, as a datasheet writes it.
-fn round_significant(v: f64, digits: i32) -> f64 {
+pub(crate) fn round_significant(v: f64, digits: i32) -> f64 {
     if v == 0.0 || !v.is_finite() {
         return v;
     }

@@ -254,7 +254,7 @@ fn score_join(
         .enumerate()
         .filter(|&(i, e)| beyond(i, e))
         .count();
-    // The first row at or after the jump (times are compared with the CSV's rounding).
+    // Rows from the first after the gap on (times compared with the CSV's rounding).
     let after = |i: &usize| truth.t_s[*i] >= jump_at_s - 1e-4;
     let first_after = |pred: &dyn Fn(usize) -> bool| {
         (0..estimates.len())
@@ -291,6 +291,25 @@ pub enum Verdict {
     Na,
 }
 
+/// What a target checks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rule {
+    /// 55–85 % of the estimates within 1σ.
+    Within1Sigma,
+    /// 90–98.5 % within 2σ.
+    Within2Sigma,
+    /// Max |error| of VALID samples ≤ 3 °C (n/a without VALID samples: coverage says it).
+    MaxError,
+    /// VALID coverage at speed ([`coverage_target`]).
+    Coverage,
+    /// No VALID sample with |error| > max(3σ, 2 °C).
+    NoValidBeyond3Sigma,
+    /// VALID again at speed ≤ 1 s after the jump.
+    ValidAgain,
+    /// `INCONSISTENT` ≤ 0.2 s after the jump (n/a while the estimator has no such flag).
+    Inconsistent,
+}
+
 /// A target a score is held to.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Target {
@@ -298,67 +317,89 @@ pub struct Target {
     pub name: &'static str,
     /// The run it is about.
     pub run: ScoredRun,
-    /// The rule, for the report.
-    pub rule: &'static str,
+    /// What it checks.
+    pub rule: Rule,
+    /// The rule in words, for the report.
+    pub text: &'static str,
 }
+
+const fn target(name: &'static str, run: ScoredRun, rule: Rule, text: &'static str) -> Target {
+    Target {
+        name,
+        run,
+        rule,
+        text,
+    }
+}
+
+const SIGMA_1: &str = "55-85 % of estimates within 1 sigma";
+const SIGMA_2: &str = "90-98.5 % of estimates within 2 sigma";
+const MAX_ERROR: &str = "max |error| of VALID samples <= 3 degC";
+const COVERAGE: &str = "VALID at speed >= 95 % (NdFeB), >= 90 % at 2 kHz";
 
 /// Every target, in report order.
 pub const TARGETS: [Target; 11] = [
-    Target {
-        name: "steady.within_1_sigma",
-        run: ScoredRun::Steady,
-        rule: "55-85 % of estimates within 1 sigma",
-    },
-    Target {
-        name: "steady.within_2_sigma",
-        run: ScoredRun::Steady,
-        rule: "90-98.5 % within 2 sigma",
-    },
-    Target {
-        name: "steady.max_error",
-        run: ScoredRun::Steady,
-        rule: "max |error| of VALID <= 3 degC",
-    },
-    Target {
-        name: "steady.coverage",
-        run: ScoredRun::Steady,
-        rule: "VALID at speed >= 95 % (NdFeB), >= 90 % at 2 kHz",
-    },
-    Target {
-        name: "cycle.within_1_sigma",
-        run: ScoredRun::Cycle,
-        rule: "55-85 % of estimates within 1 sigma",
-    },
-    Target {
-        name: "cycle.within_2_sigma",
-        run: ScoredRun::Cycle,
-        rule: "90-98.5 % within 2 sigma",
-    },
-    Target {
-        name: "cycle.max_error",
-        run: ScoredRun::Cycle,
-        rule: "max |error| of VALID <= 3 degC",
-    },
-    Target {
-        name: "cycle.coverage",
-        run: ScoredRun::Cycle,
-        rule: "VALID at speed >= 95 % (NdFeB), >= 90 % at 2 kHz",
-    },
-    Target {
-        name: "joined.no_valid_beyond_3_sigma",
-        run: ScoredRun::Joined,
-        rule: "no VALID sample with |error| > max(3 sigma, 2 degC)",
-    },
-    Target {
-        name: "joined.valid_again",
-        run: ScoredRun::Joined,
-        rule: "VALID again at speed <= 1 s after the jump",
-    },
-    Target {
-        name: "joined.inconsistent",
-        run: ScoredRun::Joined,
-        rule: "INCONSISTENT <= 0.2 s after the jump (n/a without the flag)",
-    },
+    target(
+        "steady.within_1_sigma",
+        ScoredRun::Steady,
+        Rule::Within1Sigma,
+        SIGMA_1,
+    ),
+    target(
+        "steady.within_2_sigma",
+        ScoredRun::Steady,
+        Rule::Within2Sigma,
+        SIGMA_2,
+    ),
+    target(
+        "steady.max_error",
+        ScoredRun::Steady,
+        Rule::MaxError,
+        MAX_ERROR,
+    ),
+    target(
+        "steady.coverage",
+        ScoredRun::Steady,
+        Rule::Coverage,
+        COVERAGE,
+    ),
+    target(
+        "cycle.within_1_sigma",
+        ScoredRun::Cycle,
+        Rule::Within1Sigma,
+        SIGMA_1,
+    ),
+    target(
+        "cycle.within_2_sigma",
+        ScoredRun::Cycle,
+        Rule::Within2Sigma,
+        SIGMA_2,
+    ),
+    target(
+        "cycle.max_error",
+        ScoredRun::Cycle,
+        Rule::MaxError,
+        MAX_ERROR,
+    ),
+    target("cycle.coverage", ScoredRun::Cycle, Rule::Coverage, COVERAGE),
+    target(
+        "joined.no_valid_beyond_3_sigma",
+        ScoredRun::Joined,
+        Rule::NoValidBeyond3Sigma,
+        "no VALID sample with |error| > max(3 sigma, 2 degC)",
+    ),
+    target(
+        "joined.valid_again",
+        ScoredRun::Joined,
+        Rule::ValidAgain,
+        "VALID again at speed <= 1 s after the jump",
+    ),
+    target(
+        "joined.inconsistent",
+        ScoredRun::Joined,
+        Rule::Inconsistent,
+        "INCONSISTENT <= 0.2 s after the jump (n/a without the flag)",
+    ),
 ];
 
 /// The VALID coverage a machine must reach at speed; `None` for SmCo, whose error bar
@@ -384,26 +425,25 @@ fn at_most(v: Option<f64>, limit: f64) -> Verdict {
 
 /// The verdict of `target` on machine `m` with the score of its run.
 pub fn verdict(target: &Target, m: &FamilyMachine, s: &RunScore) -> Verdict {
-    let suffix = target.name.split_once('.').map_or("", |(_, k)| k);
     let join = s.join.as_ref();
-    match suffix {
-        "within_1_sigma" => within(s.within_1_sigma, 0.55, 0.85),
-        "within_2_sigma" => within(s.within_2_sigma, 0.90, 0.985),
-        "max_error" => at_most(s.max_abs_valid_error_c, 3.0),
-        "coverage" => match coverage_target(m) {
+    match target.rule {
+        Rule::Within1Sigma => within(s.within_1_sigma, 0.55, 0.85),
+        Rule::Within2Sigma => within(s.within_2_sigma, 0.90, 0.985),
+        Rule::MaxError if s.valid == 0 => Verdict::Na,
+        Rule::MaxError => at_most(s.max_abs_valid_error_c, 3.0),
+        Rule::Coverage => match coverage_target(m) {
             None => Verdict::Na,
             Some(min) => within(s.coverage_at_speed, min, 1.0),
         },
-        "no_valid_beyond_3_sigma" => match join {
+        Rule::NoValidBeyond3Sigma => match join {
             Some(j) if j.valid_beyond_3_sigma == 0 => Verdict::Pass,
             _ => Verdict::Fail,
         },
-        "valid_again" => at_most(join.and_then(|j| j.valid_again_s), 1.0),
-        "inconsistent" => match join {
+        Rule::ValidAgain => at_most(join.and_then(|j| j.valid_again_s), 1.0),
+        Rule::Inconsistent => match join {
             Some(j) if !j.inconsistent_flag_known => Verdict::Na,
             j => at_most(j.and_then(|j| j.inconsistent_after_s), 0.2),
         },
-        _ => Verdict::Na,
     }
 }
 
