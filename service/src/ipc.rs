@@ -202,7 +202,7 @@ pub fn sample_service(
         .history_size(0)
         .max_nodes(qos::MAX_NODES)
         .open_or_create()
-        .map_err(|e| pubsub_open_error::<InverterSample>(name, e))
+        .map_err(|e| pubsub_open_error(name, type_name_of::<InverterSample>(), e))
 }
 
 /// Opens (or creates) the estimate service of a drive.
@@ -216,7 +216,7 @@ pub fn estimate_service(node: &Node<Svc>, name: &str) -> Result<EstimateFactory>
         .history_size(qos::ESTIMATE_HISTORY)
         .max_nodes(qos::MAX_NODES)
         .open_or_create()
-        .map_err(|e| pubsub_open_error::<TemperatureEstimate>(name, e))
+        .map_err(|e| pubsub_open_error(name, type_name_of::<TemperatureEstimate>(), e))
 }
 
 /// Opens (or creates) the status service of a drive.
@@ -230,7 +230,7 @@ pub fn status_service(node: &Node<Svc>, name: &str) -> Result<PubSubFactory<Svc,
         .history_size(qos::STATUS_HISTORY)
         .max_nodes(qos::MAX_NODES)
         .open_or_create()
-        .map_err(|e| pubsub_open_error::<DriveStatus>(name, e))
+        .map_err(|e| pubsub_open_error(name, type_name_of::<DriveStatus>(), e))
 }
 
 /// Opens (or creates) an event service (`sample_events` or `estimate_events`).
@@ -261,37 +261,135 @@ pub fn event_open_error(
             | Open::DoesNotSupportRequestedMaxEventId
             | Open::DoesNotSupportRequestedAmountOfNodes
             | Open::ExceedsMaxNumberOfNodes,
-        ) => ServiceBlocked::new(name, MessagingPattern::Event, &e).into(),
+        ) => ServiceBlocked::settings(name, MessagingPattern::Event, &e).into(),
         e => anyhow::Error::new(e).context(open_hint(name)),
     }
 }
 
-/// A pmtemp service exists with settings that do not fit pmtemp's (`qos`): another
-/// program created it first (a consumer calling `open_or_create()` with iceoryx2's
-/// defaults, say), or it has no room left for this process. It stays so while the
-/// processes holding it run; once they are gone iceoryx2 removes it (or the dead-node
-/// cleanup does) and pmtemp creates it properly, so the daemon waits and retries instead
-/// of exiting.
-#[derive(Debug, thiserror::Error)]
-#[error(
-    "iceoryx2 service `{service}` exists with settings pmtemp cannot use ({detail}); held by \
-     {holders}. Stop that process or make it open the service instead of creating it \
-     (settings in pmtemp_shared::qos); pmtemp takes the service over once it is gone"
-)]
+/// A pmtemp service exists in a form pmtemp cannot use: with settings that do not fit
+/// pmtemp's (`qos`; another program created it first, a consumer calling
+/// `open_or_create()` with iceoryx2's defaults, say, or it has no room left for this
+/// process), or carrying another message type (a process of another pmtemp release, or
+/// another program that chose the name). It stays so while the processes holding it run;
+/// once they are gone iceoryx2 removes it (or the dead-node cleanup does) and pmtemp
+/// creates it properly, so the daemon waits and retries that drive instead of exiting.
+#[derive(Debug)]
 pub struct ServiceBlocked {
     pub service: String,
+    /// What iceoryx2 said.
     pub detail: String,
     /// The nodes registered at the service, `` `name` pid N `` each.
     pub holders: String,
+    pub cause: BlockedCause,
 }
 
+/// Why a [`ServiceBlocked`] service cannot be used.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum BlockedCause {
+    /// Its settings (slots, buffers, history, overflow) do not fit.
+    Settings,
+    /// It carries another payload type than this build's.
+    MessageType {
+        /// This build's payload type name.
+        ours: String,
+        /// The existing service's payload type name, as iceoryx2 records it (`?` when
+        /// its static details cannot be read).
+        theirs: String,
+    },
+}
+
+impl std::fmt::Display for ServiceBlocked {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let Self {
+            service,
+            detail,
+            holders,
+            cause,
+        } = self;
+        match cause {
+            BlockedCause::Settings => write!(
+                f,
+                "iceoryx2 service `{service}` exists with settings pmtemp cannot use \
+                 ({detail}); held by {holders}. Stop that process or make it open the service \
+                 instead of creating it (settings in pmtemp_shared::qos); pmtemp takes the \
+                 service over once it is gone"
+            ),
+            BlockedCause::MessageType { ours, theirs } => write!(
+                f,
+                "iceoryx2 service `{service}` carries another message type than this build's \
+                 `{ours}` (pmtemp message layout version {}): it carries `{theirs}`; held by \
+                 {holders}. It was created by a pmtemp process of another release, or by \
+                 another program; stop it and run every pmtemp process (producer, daemon, \
+                 clients) from the same release ({detail}); pmtemp takes the service over \
+                 once it is gone",
+                pmtemp_shared::LAYOUT_VERSION
+            ),
+        }
+    }
+}
+
+impl std::error::Error for ServiceBlocked {}
+
 impl ServiceBlocked {
-    fn new(service: &str, pattern: MessagingPattern, detail: &dyn std::fmt::Debug) -> Self {
+    /// A service whose settings do not fit.
+    pub fn settings(
+        service: &str,
+        pattern: MessagingPattern,
+        detail: &dyn std::fmt::Debug,
+    ) -> Self {
         Self {
             service: service.to_string(),
             detail: format!("{detail:?}"),
             holders: service_holders(service, pattern),
+            cause: BlockedCause::Settings,
         }
+    }
+
+    /// A publish-subscribe service carrying another payload type than `ours`.
+    pub fn message_type(service: &str, ours: &str, detail: &dyn std::fmt::Debug) -> Self {
+        Self {
+            service: service.to_string(),
+            detail: format!("{detail:?}"),
+            holders: service_holders(service, MessagingPattern::PublishSubscribe),
+            cause: BlockedCause::MessageType {
+                ours: ours.to_string(),
+                theirs: payload_type_of(service).unwrap_or_else(|| "?".into()),
+            },
+        }
+    }
+
+    /// The gist for `DriveStatus::last_error` (96 bytes): which of the drive's services
+    /// (the name after the drive's prefix), why, and the first holder.
+    pub fn status_text(&self) -> String {
+        let short = self
+            .service
+            .split_once("/drive-")
+            .and_then(|(_, rest)| rest.split_once('/'))
+            .map_or(self.service.as_str(), |(_, tail)| tail);
+        let why = match self.cause {
+            BlockedCause::Settings => "other settings",
+            BlockedCause::MessageType { .. } => "other message type",
+        };
+        let holder = self.holders.split(", ").next().unwrap_or_default();
+        format!("{short} blocked ({why}) by {holder}")
+    }
+}
+
+/// The payload type name iceoryx2 recorded for the publish-subscribe service `service`.
+fn payload_type_of(service: &str) -> Option<String> {
+    use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as Static;
+    let name = ServiceName::new(service).ok()?;
+    let details = Svc::details(
+        &name,
+        Config::global_config(),
+        MessagingPattern::PublishSubscribe,
+    )
+    .ok()??;
+    match details.static_details.messaging_pattern() {
+        Static::PublishSubscribe(ps) => {
+            Some(ps.message_type_details().payload.type_name().to_string())
+        }
+        _ => None,
     }
 }
 
@@ -317,42 +415,42 @@ pub fn service_holders(service: &str, pattern: MessagingPattern) -> String {
     }
 }
 
-/// A publish-subscribe service that cannot be opened. A different message type is named
-/// as such: it is what a process built with another message layout meets (the layout
-/// version is part of every pmtemp type name), and the generic hint would hide it.
-fn pubsub_open_error<T: ZeroCopySend>(
+/// The name iceoryx2 gives pmtemp's payload type `T` (the layout version is part of it).
+pub fn type_name_of<T: ZeroCopySend>() -> &'static str {
+    // SAFETY: `type_name` is unsafe to implement, not to call.
+    unsafe { <T as ZeroCopySend>::type_name() }
+}
+
+/// A publish-subscribe service that cannot be opened. One that exists with unusable
+/// settings or another message type (`ours` is this build's payload type name) is
+/// [`ServiceBlocked`]; a different message type is named as such, since it is what a
+/// process built with another message layout meets (the layout version is part of every
+/// pmtemp type name), and the generic hint would hide it.
+pub fn pubsub_open_error(
     name: &str,
+    ours: &str,
     e: iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
 ) -> anyhow::Error {
     use iceoryx2::service::builder::publish_subscribe::{
         PublishSubscribeOpenError as Open, PublishSubscribeOpenOrCreateError as OpenOrCreate,
     };
-    if let OpenOrCreate::PublishSubscribeOpenError(
-        Open::IncompatibleAttributes
-        | Open::DoesNotSupportRequestedMinBufferSize
-        | Open::DoesNotSupportRequestedMinHistorySize
-        | Open::DoesNotSupportRequestedMinSubscriberBorrowedSamples
-        | Open::DoesNotSupportRequestedAmountOfPublishers
-        | Open::DoesNotSupportRequestedAmountOfSubscribers
-        | Open::DoesNotSupportRequestedAmountOfNodes
-        | Open::IncompatibleOverflowBehavior
-        | Open::ExceedsMaxNumberOfNodes,
-    ) = e
-    {
-        return ServiceBlocked::new(name, MessagingPattern::PublishSubscribe, &e).into();
+    match e {
+        OpenOrCreate::PublishSubscribeOpenError(
+            Open::IncompatibleAttributes
+            | Open::DoesNotSupportRequestedMinBufferSize
+            | Open::DoesNotSupportRequestedMinHistorySize
+            | Open::DoesNotSupportRequestedMinSubscriberBorrowedSamples
+            | Open::DoesNotSupportRequestedAmountOfPublishers
+            | Open::DoesNotSupportRequestedAmountOfSubscribers
+            | Open::DoesNotSupportRequestedAmountOfNodes
+            | Open::IncompatibleOverflowBehavior
+            | Open::ExceedsMaxNumberOfNodes,
+        ) => ServiceBlocked::settings(name, MessagingPattern::PublishSubscribe, &e).into(),
+        OpenOrCreate::PublishSubscribeOpenError(Open::IncompatibleTypes) => {
+            ServiceBlocked::message_type(name, ours, &e).into()
+        }
+        e => anyhow::Error::new(e).context(open_hint(name)),
     }
-    if let OpenOrCreate::PublishSubscribeOpenError(Open::IncompatibleTypes) = e {
-        // SAFETY: `type_name` is unsafe to implement, not to call.
-        let ours = unsafe { <T as ZeroCopySend>::type_name() };
-        return anyhow::anyhow!(
-            "iceoryx2 service `{name}` carries another message type than this build's \
-             `{ours}` (pmtemp message layout version {}): it was created by a pmtemp \
-             process of another release, or by another program; stop it and run every \
-             pmtemp process (producer, daemon, clients) from the same release ({e})",
-            pmtemp_shared::LAYOUT_VERSION
-        );
-    }
-    anyhow::Error::new(e).context(open_hint(name))
 }
 
 fn open_hint(name: &str) -> String {

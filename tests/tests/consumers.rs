@@ -266,8 +266,16 @@ fn squatter_blocks_the_daemon_until_it_leaves(leave: Leave) {
         Leave::Exit => assert!(exit.success(), "squatter: {exit}"),
         Leave::Kill9 => assert_eq!(exit.signal(), Some(libc::SIGKILL), "squatter: {exit}"),
     }
+    // While blocked the drive's status says so; served, it no longer does.
     let mut obs = Observer::new(&ns, 0, false);
-    obs.wait_daemon(&mut daemon, Duration::from_secs(20));
+    let served = obs.wait_status(Duration::from_secs(20), |s| {
+        !s.last_error().contains("blocked")
+    });
+    assert!(
+        served.is_some(),
+        "the daemon did not serve\n{}",
+        daemon.output()
+    );
     let took = gone.elapsed();
     println!("{leave:?}: serving {took:?} after the squatter left");
     assert!(

@@ -92,6 +92,8 @@ fn is_incompatible_types(e: &PublishSubscribeOpenOrCreateError) -> bool {
     )
 }
 
+/// The producer exits; the daemon, which may serve other drives, keeps running, says the
+/// same in its log and retries the drive (`tests/tests/squatter_type.rs`).
 #[test]
 fn daemon_and_producer_refuse_a_sample_service_of_another_layout() {
     let dir = tempfile::tempdir().unwrap();
@@ -108,23 +110,24 @@ fn daemon_and_producer_refuse_a_sample_service_of_another_layout() {
         dir.path(),
         &producer_args(&ns, 0, scenario.to_str().unwrap(), &["--duration", "1"]),
     );
+    let status = p.wait_exit(Duration::from_secs(30));
+    assert!(!status.success(), "the producer started\n{}", p.output());
+    let needles = [
+        names.samples.as_str(),
+        "another message type",
+        &format!("`pmtemp::InverterSample.v{LAYOUT_VERSION}`"),
+        &format!("layout version {LAYOUT_VERSION}"),
+        "`pmtemp::InverterSample.v0`",
+        "same release",
+        "IncompatibleTypes",
+    ];
+    let end = std::time::Instant::now() + Duration::from_secs(20);
+    while !d.stderr().contains("IncompatibleTypes") && std::time::Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(20));
+    }
     for proc in [&mut d, &mut p] {
-        let status = proc.wait_exit(Duration::from_secs(30));
-        assert!(
-            !status.success(),
-            "{} started\n{}",
-            proc.name,
-            proc.output()
-        );
         let err = proc.stderr();
-        for w in [
-            names.samples.as_str(),
-            "another message type",
-            &format!("`pmtemp::InverterSample.v{LAYOUT_VERSION}`"),
-            &format!("layout version {LAYOUT_VERSION}"),
-            "same release",
-            "IncompatibleTypes",
-        ] {
+        for w in needles {
             assert!(
                 err.contains(w),
                 "{}: lacks `{w}`\n{}",
@@ -133,6 +136,16 @@ fn daemon_and_producer_refuse_a_sample_service_of_another_layout() {
             );
         }
     }
+    assert!(
+        d.try_status().is_none(),
+        "the daemon exited\n{}",
+        d.output()
+    );
+    assert!(
+        d.terminate(Duration::from_secs(10)).success(),
+        "{}",
+        d.output()
+    );
 }
 
 #[test]

@@ -76,49 +76,6 @@ fn service_name(name: &str) -> Result<ServiceName> {
     ServiceName::new(name).map_err(|e| anyhow::anyhow!("invalid service name `{name}`: {e:?}"))
 }
 
-fn blocked(name: &str, pattern: MessagingPattern, detail: &dyn std::fmt::Debug) -> anyhow::Error {
-    ipc::ServiceBlocked {
-        service: name.to_string(),
-        detail: format!("{detail:?}"),
-        holders: ipc::service_holders(name, pattern),
-    }
-    .into()
-}
-
-fn pubsub_error(
-    name: &str,
-    e: iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
-) -> anyhow::Error {
-    use iceoryx2::service::builder::publish_subscribe::{
-        PublishSubscribeOpenError as Open, PublishSubscribeOpenOrCreateError as OpenOrCreate,
-    };
-    match e {
-        OpenOrCreate::PublishSubscribeOpenError(
-            Open::IncompatibleAttributes
-            | Open::DoesNotSupportRequestedMinBufferSize
-            | Open::DoesNotSupportRequestedMinHistorySize
-            | Open::DoesNotSupportRequestedMinSubscriberBorrowedSamples
-            | Open::DoesNotSupportRequestedAmountOfPublishers
-            | Open::DoesNotSupportRequestedAmountOfSubscribers
-            | Open::DoesNotSupportRequestedAmountOfNodes
-            | Open::IncompatibleOverflowBehavior
-            | Open::ExceedsMaxNumberOfNodes,
-        ) => blocked(name, MessagingPattern::PublishSubscribe, &e),
-        OpenOrCreate::PublishSubscribeOpenError(Open::IncompatibleTypes) => anyhow::anyhow!(
-            "iceoryx2 service `{name}` carries another message type than this build's \
-             (pmtemp message layout version {}): it was created by a pmtemp process of \
-             another release, or by another program; stop it and run every pmtemp process \
-             (producer, daemon, clients) from the same release ({e})",
-            pmtemp_shared::LAYOUT_VERSION
-        ),
-        e => anyhow::Error::new(e).context(format!(
-            "cannot open iceoryx2 service `{name}`: another process may have created it with \
-             other settings or message layout (mixed pmtemp versions?), or it was left behind \
-             by a process of another user"
-        )),
-    }
-}
-
 /// Warns when an existing service has more slots than configured (iceoryx2 keeps the
 /// limits of its creator until nobody holds it any more).
 fn note_more_slots(name: &str, what: &str, have: usize, configured: usize) {
@@ -137,10 +94,13 @@ type PubSubOpenOrCreateError =
 
 /// Opens or creates `name` with the settings every daemon-created service of `limits`
 /// shares. `open_or_create` is the builder's own: iceoryx2 has one for sized payloads and
-/// another for slices (the estimates).
+/// another for slices (the estimates). `payload` is this build's payload type name, for
+/// the error when the service carries another.
+#[allow(clippy::too_many_arguments)] // one per setting; a struct would only rename them
 fn pubsub<T: std::fmt::Debug + IceoryxSend + ?Sized>(
     node: &Node<Svc>,
     name: &str,
+    payload: &str,
     subscribers: usize,
     nodes: usize,
     buffer: usize,
@@ -158,7 +118,7 @@ fn pubsub<T: std::fmt::Debug + IceoryxSend + ?Sized>(
         .subscriber_max_buffer_size(buffer)
         .history_size(history)
         .max_nodes(nodes);
-    let f = open_or_create(builder).map_err(|e| pubsub_error(name, e))?;
+    let f = open_or_create(builder).map_err(|e| ipc::pubsub_open_error(name, payload, e))?;
     note_more_slots(
         name,
         "subscriber",
@@ -177,6 +137,7 @@ pub fn estimate_service(
     pubsub::<[TemperatureEstimate]>(
         node,
         name,
+        ipc::type_name_of::<TemperatureEstimate>(),
         limits.clients,
         limits.client_nodes(),
         qos::ESTIMATE_BUFFER,
@@ -194,6 +155,7 @@ pub fn status_service(
     pubsub::<DriveStatus>(
         node,
         name,
+        ipc::type_name_of::<DriveStatus>(),
         limits.clients,
         limits.client_nodes(),
         qos::STATUS_BUFFER,
@@ -211,6 +173,7 @@ pub fn observer_estimate_service(
     pubsub::<[TemperatureEstimate]>(
         node,
         name,
+        ipc::type_name_of::<TemperatureEstimate>(),
         limits.observers,
         limits.observer_nodes(),
         qos::ESTIMATE_BUFFER,
@@ -228,6 +191,7 @@ pub fn observer_status_service(
     pubsub::<DriveStatus>(
         node,
         name,
+        ipc::type_name_of::<DriveStatus>(),
         limits.observers,
         limits.observer_nodes(),
         qos::STATUS_BUFFER,

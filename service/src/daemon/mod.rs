@@ -26,6 +26,7 @@
 //! and reported in every drive's `last_error`. At start, resources left by dead nodes are
 //! removed (only nodes iceoryx2 verified dead).
 
+mod blocked;
 mod board;
 pub mod builtin;
 pub mod config;
@@ -49,6 +50,7 @@ use pmtemp_shared::{ServiceNames, TemperatureEstimate, qos};
 
 use crate::ipc::{self, Svc, now_ns};
 use crate::transport::{Transport, uds};
+use blocked::BlockedDrives;
 use config::{Config, LoadedDrive, WaitStrategy};
 use drive::{DrivePipeline, DriveSettings, ProducerId};
 
@@ -96,16 +98,6 @@ const MAX_WAIT_NS: u64 = 100_000_000;
 /// they are held to. Two `clock_gettime` per sample were ≈ 6 % of the daemon's CPU.
 const CLOCK_REUSE: usize = 16;
 
-/// How often the daemon tries again to open services another process holds with
-/// unusable settings ([`ipc::ServiceBlocked`]): often enough that it serves within one
-/// second of that process's exit (issue 15); an attempt is one node creation and a few
-/// service opens.
-const BLOCKED_RETRY: Duration = Duration::from_millis(200);
-
-/// How often an unchanged still-blocked message is repeated: logging every attempt would
-/// flood the journal with five identical errors a second. A new holder is logged at once.
-const BLOCKED_LOG_PERIOD: Duration = Duration::from_secs(10);
-
 /// Adaptive wait: a sleep shorter than this is not worth a system call; poll instead.
 const MIN_SLEEP_NS: u64 = 2_000;
 
@@ -148,14 +140,59 @@ enum EstimateOutput {
     Uds(uds::Hub),
 }
 
+/// A drive's status publishers (protection clients' and observers'), opened before the
+/// drive's other services so that a drive whose other services are blocked
+/// ([`ipc::ServiceBlocked`]) still says why it has no estimate. Field order is drop
+/// order: ports before the services they belong to.
+struct StatusPorts {
+    status: ipc::StatusPublisher,
+    observer_status: ipc::StatusPublisher,
+    _services: [Box<dyn std::any::Any>; 2],
+}
+
+impl StatusPorts {
+    fn open(opener: &PortOpener<'_>, id: u32) -> Result<Self> {
+        let names = ServiceNames::new(&opener.namespace, id);
+        let status = limits::status_service(opener.node, &names.status, &opener.limits)?;
+        let status_publisher = ipc::status_publisher(&status)?;
+        let observer_status =
+            limits::observer_status_service(opener.node, &names.observer_status, &opener.limits)?;
+        let observer_status_publisher = ipc::status_publisher(&observer_status)?;
+        Ok(Self {
+            status: status_publisher,
+            observer_status: observer_status_publisher,
+            _services: [Box::new(status), Box::new(observer_status)],
+        })
+    }
+
+    fn publish(&self, id: u32, status: pmtemp_shared::DriveStatus) {
+        if let Err(err) = ipc::publish(&self.status, status) {
+            tracing::error!("drive {id}: cannot publish status: {err:#}");
+        }
+        if let Err(err) = ipc::publish(&self.observer_status, status) {
+            tracing::warn!("drive {id}: cannot publish status to observers: {err:#}");
+        }
+    }
+}
+
+/// What opening a drive's ports needs: the nodes and the settings that shape the ports.
+struct PortOpener<'n> {
+    node: &'n iceoryx2::node::Node<Svc>,
+    sem_node: Option<&'n iceoryx2::node::Node<ipc::sem::SemService>>,
+    namespace: String,
+    /// Sample listeners for the event strategy.
+    event: bool,
+    transport: Transport,
+    limits: limits::Limits,
+}
+
 /// The ports of one drive. Field order is drop order: ports before the services they
 /// belong to.
 struct DrivePorts {
     id: u32,
     input: SampleInput,
     output: EstimateOutput,
-    status: ipc::StatusPublisher,
-    observer_status: ipc::StatusPublisher,
+    status: StatusPorts,
     /// Watched for a full subscriber table, as `EstimateOutput::Iceoryx2::service`.
     observer_estimates: Option<ipc::EstimateFactory>,
     /// Estimates not yet published, oldest first: what the current wake-up produced,
@@ -173,80 +210,19 @@ struct DrivePorts {
 }
 
 impl DrivePorts {
-    fn open(
-        node: &iceoryx2::node::Node<Svc>,
-        sem_node: Option<&iceoryx2::node::Node<ipc::sem::SemService>>,
-        namespace: &str,
-        id: u32,
-        event: bool,
-        transport: Transport,
-        limits: &limits::Limits,
-    ) -> Result<Self> {
-        let names = ServiceNames::new(namespace, id);
-        let status = limits::status_service(node, &names.status, limits)?;
-        let status_publisher = ipc::status_publisher(&status)?;
-        let observer_status =
-            limits::observer_status_service(node, &names.observer_status, limits)?;
-        let observer_status_publisher = ipc::status_publisher(&observer_status)?;
-        let mut services: Vec<Box<dyn std::any::Any>> = Vec::new();
-        let mut observer_estimates = None;
-        let (input, output) = match transport {
-            Transport::Iceoryx2 => {
-                let samples = ipc::sample_service(node, &names.samples)?;
-                let sample_events = ipc::event_service(node, &names.sample_events)?;
-                let estimates = limits::estimate_service(node, &names.estimates, limits)?;
-                let estimate_events =
-                    limits::estimate_event_service(node, &names.estimate_events, limits)?;
-                let observers =
-                    limits::observer_estimate_service(node, &names.observer_estimates, limits)?;
-                let input = SampleInput::Iceoryx2 {
-                    subscriber: ipc::sample_subscriber(&samples)?,
-                    listener: if event {
-                        Some(ipc::listener(&sample_events)?)
-                    } else {
-                        None
-                    },
-                };
-                let sem_events = match sem_node {
-                    Some(n) => {
-                        let svc = ipc::sem::estimate_wake_service(n, namespace, id)?;
-                        let notifier = ipc::sem::notifier(&svc)?;
-                        services.push(Box::new(svc));
-                        Some(notifier)
-                    }
-                    None => None,
-                };
-                let output = EstimateOutput::Iceoryx2 {
-                    publisher: ipc::estimate_publisher(&estimates)?,
-                    events: ipc::notifier(&estimate_events)?,
-                    event_service: estimate_events,
-                    sem_events,
-                    observer: ipc::estimate_publisher(&observers)?,
-                    service: estimates,
-                };
-                observer_estimates = Some(observers);
-                services.push(Box::new(samples));
-                services.push(Box::new(sample_events));
-                (input, output)
-            }
-            Transport::Uds => {
-                let hub = |stream| {
-                    let name = uds::socket_name(namespace, id, stream);
-                    uds::Hub::bind(&name).with_context(|| format!("drive {id}: uds transport"))
-                };
-                let input = SampleInput::Uds(hub(uds::Stream::Samples)?);
-                let output = EstimateOutput::Uds(hub(uds::Stream::Estimates)?);
-                (input, output)
-            }
-        };
-        services.push(Box::new(status));
-        services.push(Box::new(observer_status));
+    /// Opens drive `id`'s ports. Its status ports are opened first into `status` (unless
+    /// they are there already) and stay there when a later service fails, so that a
+    /// blocked drive still reports.
+    fn open(opener: &PortOpener<'_>, id: u32, status: &mut Option<StatusPorts>) -> Result<Self> {
+        if status.is_none() {
+            *status = Some(StatusPorts::open(opener, id)?);
+        }
+        let (input, output, observer_estimates, services) = Self::open_streams(opener, id)?;
         Ok(Self {
             id,
             input,
             output,
-            status: status_publisher,
-            observer_status: observer_status_publisher,
+            status: status.take().expect("status ports opened above"),
             observer_estimates,
             _services: services,
             publish_errors: 0,
@@ -257,6 +233,65 @@ impl DrivePorts {
             board: None,
             pending: Vec::with_capacity(qos::ESTIMATE_SLICE_MAX),
         })
+    }
+
+    /// The sample input and estimate output of drive `id`, with the services the ports
+    /// belong to.
+    #[allow(clippy::type_complexity)] // one use, just above
+    fn open_streams(
+        opener: &PortOpener<'_>,
+        id: u32,
+    ) -> Result<(
+        SampleInput,
+        EstimateOutput,
+        Option<ipc::EstimateFactory>,
+        Vec<Box<dyn std::any::Any>>,
+    )> {
+        let (node, namespace, limits) = (opener.node, opener.namespace.as_str(), &opener.limits);
+        let names = ServiceNames::new(namespace, id);
+        let mut services: Vec<Box<dyn std::any::Any>> = Vec::new();
+        if opener.transport == Transport::Uds {
+            let hub = |stream| {
+                let name = uds::socket_name(namespace, id, stream);
+                uds::Hub::bind(&name).with_context(|| format!("drive {id}: uds transport"))
+            };
+            let input = SampleInput::Uds(hub(uds::Stream::Samples)?);
+            let output = EstimateOutput::Uds(hub(uds::Stream::Estimates)?);
+            return Ok((input, output, None, services));
+        }
+        let samples = ipc::sample_service(node, &names.samples)?;
+        let sample_events = ipc::event_service(node, &names.sample_events)?;
+        let estimates = limits::estimate_service(node, &names.estimates, limits)?;
+        let estimate_events = limits::estimate_event_service(node, &names.estimate_events, limits)?;
+        let observers = limits::observer_estimate_service(node, &names.observer_estimates, limits)?;
+        let input = SampleInput::Iceoryx2 {
+            subscriber: ipc::sample_subscriber(&samples)?,
+            listener: if opener.event {
+                Some(ipc::listener(&sample_events)?)
+            } else {
+                None
+            },
+        };
+        let sem_events = match opener.sem_node {
+            Some(n) => {
+                let svc = ipc::sem::estimate_wake_service(n, namespace, id)?;
+                let notifier = ipc::sem::notifier(&svc)?;
+                services.push(Box::new(svc));
+                Some(notifier)
+            }
+            None => None,
+        };
+        let output = EstimateOutput::Iceoryx2 {
+            publisher: ipc::estimate_publisher(&estimates)?,
+            events: ipc::notifier(&estimate_events)?,
+            event_service: estimate_events,
+            sem_events,
+            observer: ipc::estimate_publisher(&observers)?,
+            service: estimates,
+        };
+        services.push(Box::new(samples));
+        services.push(Box::new(sample_events));
+        Ok((input, output, Some(observers), services))
     }
 
     /// Logs when the estimates service's subscriber table fills up (from then on every
@@ -510,15 +545,7 @@ impl DrivePorts {
         if let Some(b) = &self.board {
             b.publish_status(self.id, &status);
         }
-        if let Err(err) = ipc::publish(&self.status, status) {
-            tracing::error!("drive {}: cannot publish status: {err:#}", self.id);
-        }
-        if let Err(err) = ipc::publish(&self.observer_status, status) {
-            tracing::warn!(
-                "drive {}: cannot publish status to observers: {err:#}",
-                self.id
-            );
-        }
+        self.status.publish(self.id, status);
     }
 }
 
@@ -637,6 +664,8 @@ enum LoopEnd {
     Stop,
     /// The new configuration changes ports (namespace, drives, wait strategy).
     Rebuild,
+    /// A blocked drive's ports opened; the other drives' ports stay.
+    Opened,
 }
 
 /// What stays the same across reloads that only swap tables and settings.
@@ -726,11 +755,9 @@ pub fn run_with_transport(
     ipc::minimise_timer_slack();
 
     let mut rt_applied = false;
-    let mut blocked_since: Option<std::time::Instant> = None;
-    let mut blocked_logged: Option<(std::time::Instant, String)> = None;
+    let mut sem_blocked: Option<(std::time::Instant, String)> = None;
     loop {
         let node = ipc::create_node("pmtemp-serve")?;
-        let event = daemon.config.wait == WaitStrategy::Event;
         // The semaphore wake-up: its own node (service type and prefix, `ipc::sem`), its
         // listener before the drives' sample subscribers, so that a producer that sees
         // the daemon's subscriber also reaches its listener.
@@ -741,99 +768,69 @@ pub fn run_with_transport(
         } else {
             None
         };
-        let sem_wait = match &sem_node {
-            Some(n) => Some(SemWait::open(n, &daemon.config.namespace)?),
-            None => None,
-        };
-        let opened = daemon
-            .config
-            .drives
-            .iter()
-            .map(|d| {
-                DrivePorts::open(
-                    &node,
-                    sem_node.as_ref(),
-                    &daemon.config.namespace,
-                    d.id,
-                    event,
-                    daemon.transport,
-                    &daemon.config.limits,
-                )
-            })
-            .collect::<Result<Vec<_>>>();
-        let mut ports = match opened {
-            Ok(p) => p,
-            Err(e) if e.downcast_ref::<ipc::ServiceBlocked>().is_some() => {
-                // Another process holds a service with unusable settings. Exiting would
-                // let any consumer keep the daemon down; wait for it to go instead. The
-                // node is dropped and made anew per attempt, so that its dead-node cleanup
-                // also frees services a killed holder left behind.
-                let since = *blocked_since.get_or_insert_with(std::time::Instant::now);
-                let text = format!("{e:#}");
-                if blocked_logged
-                    .as_ref()
-                    .is_none_or(|(at, last)| at.elapsed() >= BLOCKED_LOG_PERIOD || *last != text)
-                {
-                    tracing::error!(
-                        "{text}; nothing is estimated until then, retrying every {} ms, this \
-                         message every {} s (blocked for {:.0} s)",
-                        BLOCKED_RETRY.as_millis(),
-                        BLOCKED_LOG_PERIOD.as_secs(),
-                        since.elapsed().as_secs_f64()
-                    );
-                    blocked_logged = Some((std::time::Instant::now(), text));
-                }
-                drop(sem_wait);
-                drop(sem_node);
-                drop(node);
-                let until = std::time::Instant::now() + BLOCKED_RETRY;
-                while std::time::Instant::now() < until {
-                    if signals.stopping() {
-                        tracing::info!("stopped while waiting for the blocked service");
+        let sem_opened = sem_node
+            .as_ref()
+            .map(|n| SemWait::open(n, &daemon.config.namespace));
+        let sem_wait = match sem_opened {
+            Some(opened) => match opened {
+                Ok(w) => Some(w),
+                Err(e) if e.downcast_ref::<ipc::ServiceBlocked>().is_some() => {
+                    // Shared by every drive of the namespace: nothing can be served.
+                    drop(sem_node);
+                    drop(node);
+                    if !wait_out_block(&e, &mut sem_blocked, signals) {
                         return Ok(());
                     }
-                    std::thread::sleep(Duration::from_millis(20));
+                    continue;
                 }
-                continue;
-            }
-            Err(e) => return Err(e),
+                Err(e) => return Err(e),
+            },
+            None => None,
         };
-        blocked_logged = None;
-        if let Some(since) = blocked_since.take() {
-            tracing::info!(
-                "the blocking service is gone after {:.1} s; serving",
-                since.elapsed().as_secs_f64()
-            );
-        }
+        sem_blocked = None;
+        let mut blocked = BlockedDrives::new(PortOpener {
+            node: &node,
+            sem_node: sem_node.as_ref(),
+            namespace: daemon.config.namespace.clone(),
+            event: daemon.config.wait == WaitStrategy::Event,
+            transport: daemon.transport,
+            limits: daemon.config.limits,
+        });
+        let ids: Vec<u32> = daemon.config.drives.iter().map(|d| d.id).collect();
+        let mut ports = blocked.open_all(&ids, &mut daemon.pipelines)?;
         let group_board = open_board(&daemon.config);
         for port in &mut ports {
             port.board = group_board.clone();
         }
-        drop(group_board);
+        blocked.set_board(group_board);
         if !rt_applied {
             // After the ports exist, so that locked memory covers the shared memory.
             crate::rt::apply(&daemon.config.rt);
             rt_applied = true;
         }
         tracing::info!(
-            "serving drive(s) {:?} in namespace `{}`, wait strategy {:?}, transport {}",
-            daemon.pipelines.keys().collect::<Vec<_>>(),
+            "serving drive(s) {:?} in namespace `{}`, wait strategy {:?}, transport {}{}",
+            ports.iter().map(|p| p.id).collect::<Vec<_>>(),
             daemon.config.namespace,
             daemon.config.wait,
-            daemon.transport
-        );
-        let end = daemon.serve(&mut ports, sem_wait.as_ref())?;
-        if let LoopEnd::Stop = end {
-            let now = now_ns();
-            for port in &mut ports {
-                if let Some(p) = daemon.pipelines.get_mut(&port.id) {
-                    if let Some(e) = p.on_shutdown() {
-                        port.publish_estimate_now(p, e, now_ns());
-                    }
-                    port.publish_status(p, now);
-                }
+            daemon.transport,
+            if blocked.is_empty() {
+                String::new()
+            } else {
+                format!("; drive(s) {:?} blocked, retried", blocked.ids())
             }
+        );
+        let end = loop {
+            match daemon.serve(&mut ports, &mut blocked, sem_wait.as_ref())? {
+                // A blocked drive opened: serve again with its listener attached.
+                LoopEnd::Opened => continue,
+                end => break end,
+            }
+        };
+        if let LoopEnd::Stop = end {
+            daemon.say_goodbye(&mut ports);
             drop(ports);
+            drop(blocked);
             drop(sem_wait);
             drop(sem_node);
             drop(node);
@@ -841,13 +838,60 @@ pub fn run_with_transport(
             return Ok(());
         }
         drop(ports);
+        drop(blocked);
         drop(sem_wait);
         drop(sem_node);
         drop(node);
     }
 }
 
+/// The namespace's semaphore wake-up service is blocked ([`ipc::ServiceBlocked`]): logs
+/// it (`logged` holds the last message and when; an unchanged one is repeated every
+/// [`blocked::BLOCKED_LOG_PERIOD`]) and waits [`blocked::BLOCKED_RETRY`]. The caller makes
+/// its nodes anew per attempt, so that their dead-node cleanup also frees services a
+/// killed holder left behind. Returns `false` when a stop signal came meanwhile.
+fn wait_out_block(
+    e: &anyhow::Error,
+    logged: &mut Option<(std::time::Instant, String)>,
+    signals: &Signals,
+) -> bool {
+    let text = format!("{e:#}");
+    if logged
+        .as_ref()
+        .is_none_or(|(at, last)| at.elapsed() >= blocked::BLOCKED_LOG_PERIOD || *last != text)
+    {
+        tracing::error!(
+            "{text}; nothing is estimated until then, retrying every {} ms",
+            blocked::BLOCKED_RETRY.as_millis(),
+        );
+        *logged = Some((std::time::Instant::now(), text));
+    }
+    let until = std::time::Instant::now() + blocked::BLOCKED_RETRY;
+    while std::time::Instant::now() < until {
+        if signals.stopping() {
+            tracing::info!("stopped while waiting for the blocked service");
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    true
+}
+
 impl Daemon<'_> {
+    /// Stopping: every drive's last estimate (stale) and status, so that clients fail
+    /// safe at once instead of after their own age limit.
+    fn say_goodbye(&mut self, ports: &mut [DrivePorts]) {
+        let now = now_ns();
+        for port in ports {
+            if let Some(p) = self.pipelines.get_mut(&port.id) {
+                if let Some(e) = p.on_shutdown() {
+                    port.publish_estimate_now(p, e, now_ns());
+                }
+                port.publish_status(p, now);
+            }
+        }
+    }
+
     /// Tries a SIGHUP reload. Returns whether the ports must be rebuilt.
     fn reload(&mut self) -> bool {
         tracing::info!("SIGHUP: reloading {}", self.config_path.display());
@@ -890,51 +934,78 @@ impl Daemon<'_> {
         rebuild
     }
 
-    fn serve(&mut self, ports: &mut [DrivePorts], sem: Option<&SemWait>) -> Result<LoopEnd> {
+    /// Serves `ports` until a stop signal, a reload that changes the ports, or a blocked
+    /// drive of `blocked` opening (its ports are then in `ports`, and the caller serves
+    /// again so that its sample listener joins the wait).
+    fn serve(
+        &mut self,
+        ports: &mut Vec<DrivePorts>,
+        blocked: &mut BlockedDrives<'_>,
+        sem: Option<&SemWait>,
+    ) -> Result<LoopEnd> {
         let status_period_ns = (self.config.status_period_ms * 1e6) as u64;
         let waitset = WaitSetBuilder::new()
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Svc>()
             .context("cannot create the iceoryx2 wait set")?;
         // The guards borrow the listeners; they only live while waiting, so the ports can
-        // be drained mutably in between.
-        let listeners: Vec<ipc::EventListener> = ports
+        // be drained mutably in between. The listeners go back into their ports at the
+        // end, for the next call.
+        let listeners: Vec<(usize, ipc::EventListener)> = ports
             .iter_mut()
-            .filter_map(|p| match &mut p.input {
-                SampleInput::Iceoryx2 { listener, .. } => listener.take(),
+            .enumerate()
+            .filter_map(|(i, p)| match &mut p.input {
+                SampleInput::Iceoryx2 { listener, .. } => listener.take().map(|l| (i, l)),
                 SampleInput::Uds(_) => None,
             })
             .collect();
+        let result = (|| {
+            let guards = listeners
+                .iter()
+                .map(|(_, l)| waitset.attach_notification(l))
+                .collect::<Result<Vec<_>, _>>()
+                .context("cannot attach the sample listeners to the wait set")?;
+            let mut waiting = Waiting::new(&waitset, !listeners.is_empty());
+            let end = self.serve_loop(
+                ports,
+                blocked,
+                sem,
+                &listeners,
+                &mut waiting,
+                status_period_ns,
+            );
+            drop(guards);
+            end
+        })();
+        for (i, l) in listeners {
+            if let SampleInput::Iceoryx2 { listener, .. } = &mut ports[i].input {
+                *listener = Some(l);
+            }
+        }
+        result
+    }
+
+    /// The passes of [`Self::serve`]: drain every drive, the time-driven work, wait.
+    fn serve_loop(
+        &mut self,
+        ports: &mut Vec<DrivePorts>,
+        blocked: &mut BlockedDrives<'_>,
+        sem: Option<&SemWait>,
+        listeners: &[(usize, ipc::EventListener)],
+        waiting: &mut Waiting<'_>,
+        status_period_ns: u64,
+    ) -> Result<LoopEnd> {
         let uds = self.transport == Transport::Uds;
         let mut next_accept = 0u64;
-        let mut polls: Vec<libc::pollfd> = Vec::new();
-        let mut poll_is_listener: Vec<bool> = Vec::new();
-        let _guards = listeners
-            .iter()
-            .map(|l| waitset.attach_notification(l))
-            .collect::<Result<Vec<_>, _>>()
-            .context("cannot attach the sample listeners to the wait set")?;
         let mut next_status = now_ns();
-        let mut idle_backoff_ns = 0u64;
-        let mut lateness = wait::WakeLateness::default();
-        // Timer strategy: the next tick, on absolute deadlines so that the rate does not
-        // drift with the work done per tick.
-        let mut next_tick = now_ns();
-        // Event and semaphore waits: bounded by a few sample gaps, because iceoryx2 can
-        // lose a wake-up (`pmtemp_shared::wake`); `None` while no such wait preceded.
-        let mut wake = WakeGuard::new(MAX_WAIT_NS);
-        let mut last_wait_notified: Option<bool> = None;
-        let mut late_wakeups_logged = 0u64;
-
-        let result = loop {
+        loop {
             if self.signals.stopping() {
-                break LoopEnd::Stop;
+                return Ok(LoopEnd::Stop);
             }
             if self.signals.reload.swap(false, Ordering::Relaxed) && self.reload() {
-                break LoopEnd::Rebuild;
+                return Ok(LoopEnd::Rebuild);
             }
-
-            for l in &listeners {
+            for (_, l) in listeners {
                 let _ = l.try_wait(|_| {});
             }
             if let Some(w) = sem {
@@ -953,16 +1024,7 @@ impl Daemon<'_> {
             }
 
             let now = now_ns();
-            if let Some(notified) = last_wait_notified.take() {
-                wake.after_wait(now, received, notified);
-                if wake.late_wakeups() >= late_wakeups_logged.max(1) * 2 {
-                    late_wakeups_logged = wake.late_wakeups();
-                    tracing::debug!(
-                        "{} sample wait(s) ran to their bound and found samples (wake-ups lost or late)",
-                        late_wakeups_logged
-                    );
-                }
-            }
+            waiting.after_wait(now, received);
             for port in ports.iter_mut() {
                 if let Some(p) = self.pipelines.get_mut(&port.id)
                     && let Some(e) = p.on_tick(now)
@@ -983,17 +1045,21 @@ impl Daemon<'_> {
                     }
                     port.watch_subscriber_limit();
                 }
+                blocked.publish_status(&self.pipelines, now);
                 next_status += status_period_ns;
                 if next_status <= now {
                     next_status = now + status_period_ns;
                 }
             }
+            if blocked.retry(ports, &mut self.pipelines, now)? {
+                return Ok(LoopEnd::Opened);
+            }
             if more {
                 continue;
             }
 
-            // Never sleep past the next status or staleness deadline, nor longer than
-            // 100 ms (signals are checked once per pass).
+            // Never sleep past the next status, staleness or retry deadline, nor longer
+            // than 100 ms (signals are checked once per pass).
             let deadline = self
                 .pipelines
                 .values()
@@ -1001,149 +1067,238 @@ impl Daemon<'_> {
                 .min()
                 .unwrap_or(u64::MAX)
                 .min(next_status)
+                .min(blocked.next_retry_ns().unwrap_or(u64::MAX))
                 .min(now + MAX_WAIT_NS);
-            let notified_deadline = deadline.min(now + wake.slice_ns());
             let before_wait = now_ns();
             // When this pass means to run again; a wake-up much later than this is a
             // freeze of the daemon itself (see `excuse_own_freeze`).
-            let mut planned_wake = before_wait;
-            match self.config.wait {
-                WaitStrategy::Event | WaitStrategy::Semaphore if uds => {
-                    polls.clear();
-                    poll_is_listener.clear();
-                    for port in ports.iter() {
-                        port.uds_fds(&mut polls, &mut poll_is_listener);
-                    }
-                    planned_wake = deadline;
-                    uds::wait_pollfds(&mut polls, deadline.saturating_sub(now_ns()))
-                        .context("waiting on the uds sockets failed")?;
-                    let connecting = polls
-                        .iter()
-                        .zip(&poll_is_listener)
-                        .any(|(p, &l)| l && p.revents != 0);
-                    if connecting {
-                        for port in ports.iter_mut() {
-                            port.accept_uds();
-                        }
-                    }
-                }
-                WaitStrategy::Event => {
-                    planned_wake = notified_deadline;
-                    let timeout = Duration::from_nanos(notified_deadline.saturating_sub(now_ns()));
-                    if listeners.is_empty() {
-                        std::thread::sleep(timeout);
-                    } else {
-                        let mut notified = false;
-                        waitset
-                            .wait_and_process_once_with_timeout(
-                                |_| {
-                                    notified = true;
-                                    CallbackProgression::Continue
-                                },
-                                timeout,
-                            )
-                            .context("waiting for sample notifications failed")?;
-                        last_wait_notified = Some(notified);
-                    }
-                }
-                WaitStrategy::Semaphore => {
-                    planned_wake = notified_deadline;
-                    match sem {
-                        Some(w) if notified_deadline > now_ns() => {
-                            // The alarm wakes the wait at the deadline; samples wake it
-                            // through the producers' notifications.
-                            w.alarm.set(notified_deadline);
-                            ipc::sem::blocking_wait(&w.listener)
-                                .context("waiting for sample notifications failed")?;
-                            // The semaphore does not tell an alarm from a sample wake-up.
-                            last_wait_notified = Some(now_ns() < notified_deadline);
-                        }
-                        Some(_) => {}
-                        None => ipc::sleep_until_ns(deadline),
-                    }
-                }
-                WaitStrategy::Poll => std::hint::spin_loop(),
-                WaitStrategy::Timer { period_us } => {
-                    let period_ns = ((period_us * 1e3) as u64).max(1);
-                    let now = now_ns();
-                    // A wake-up for a status or staleness deadline is not a tick.
-                    if now >= next_tick {
-                        next_tick += period_ns;
-                    }
-                    if next_tick <= now {
-                        // Ticks lost to a stall are skipped, not run back to back: the
-                        // next tick drains everything that waited anyway.
-                        next_tick = now + period_ns;
-                    }
-                    planned_wake = next_tick.min(deadline);
-                    ipc::sleep_until_ns(planned_wake);
-                }
-                WaitStrategy::Adaptive {
-                    period_us,
-                    wake_ahead_us,
-                } => {
-                    let period_ns = ((period_us * 1e3) as u64).max(1);
-                    let ahead_ns = (wake_ahead_us * 1e3) as u64;
-                    if received > 0 {
-                        idle_backoff_ns = 0;
-                    }
-                    let mut expected: Option<u64> = None;
-                    for port in ports.iter_mut() {
-                        // (Re)started, or the period changed on SIGHUP.
-                        if port
-                            .cadence
-                            .as_ref()
-                            .is_none_or(|c| c.period_ns() != period_ns)
-                        {
-                            port.cadence = Some(wait::Cadence::new(period_ns));
-                        }
-                        let running = self
-                            .pipelines
-                            .get(&port.id)
-                            .is_some_and(|p| p.state() == pmtemp_shared::DriveState::Running);
-                        if running
-                            && let Some(due) = port.cadence.as_ref().and_then(|c| c.next_due_ns())
-                        {
-                            expected = Some(expected.map_or(due, |e: u64| e.min(due)));
-                        }
-                    }
-                    let now = now_ns();
-                    match expected {
-                        Some(due) if now + ahead_ns < due => {
-                            // Ask to be woken early by the kernel's usual lateness, so
-                            // that the wake-up lands `wake_ahead` before the sample.
-                            let target = due
-                                .saturating_sub(ahead_ns + lateness.estimate_ns())
-                                .min(deadline);
-                            if target > now + MIN_SLEEP_NS {
-                                planned_wake = target;
-                                ipc::sleep_until_ns(target);
-                                lateness.observe(now_ns().saturating_sub(target), period_ns);
-                            } else {
-                                if received > 0 {
-                                    lateness.skipped();
-                                }
-                                std::hint::spin_loop();
-                            }
-                        }
-                        Some(due) if now < due + period_ns + ahead_ns => std::hint::spin_loop(),
-                        _ => {
-                            // Overdue or idle: back off from one period up to 1 ms so that
-                            // a stopped producer does not cost a core.
-                            idle_backoff_ns = (idle_backoff_ns * 2).clamp(period_ns, 1_000_000);
-                            planned_wake = (now + idle_backoff_ns).min(deadline);
-                            ipc::sleep_until_ns(planned_wake);
-                        }
-                    }
-                }
-            }
+            let planned_wake = self.wait(ports, waiting, sem, received, now, deadline)?;
             let woke = now_ns();
             let overslept = woke.saturating_sub(planned_wake.max(before_wait));
             for p in self.pipelines.values_mut() {
                 p.excuse_own_freeze(overslept, woke);
             }
+        }
+    }
+
+    /// Waits once according to the configured strategy, at most until `deadline` (and
+    /// for event waits a few sample gaps, [`WakeGuard`]); returns when it planned to wake.
+    fn wait(
+        &self,
+        ports: &mut [DrivePorts],
+        w: &mut Waiting<'_>,
+        sem: Option<&SemWait>,
+        received: usize,
+        now: u64,
+        deadline: u64,
+    ) -> Result<u64> {
+        let notified_deadline = deadline.min(now + w.wake.slice_ns());
+        let uds = self.transport == Transport::Uds;
+        let planned_wake = match self.config.wait {
+            WaitStrategy::Event | WaitStrategy::Semaphore if uds => {
+                w.polls.clear();
+                w.poll_is_listener.clear();
+                for port in ports.iter() {
+                    port.uds_fds(&mut w.polls, &mut w.poll_is_listener);
+                }
+                uds::wait_pollfds(&mut w.polls, deadline.saturating_sub(now_ns()))
+                    .context("waiting on the uds sockets failed")?;
+                let connecting = w
+                    .polls
+                    .iter()
+                    .zip(&w.poll_is_listener)
+                    .any(|(p, &l)| l && p.revents != 0);
+                if connecting {
+                    for port in ports.iter_mut() {
+                        port.accept_uds();
+                    }
+                }
+                deadline
+            }
+            WaitStrategy::Event => {
+                let timeout = Duration::from_nanos(notified_deadline.saturating_sub(now_ns()));
+                if w.has_listeners {
+                    let mut notified = false;
+                    w.waitset
+                        .wait_and_process_once_with_timeout(
+                            |_| {
+                                notified = true;
+                                CallbackProgression::Continue
+                            },
+                            timeout,
+                        )
+                        .context("waiting for sample notifications failed")?;
+                    w.last_wait_notified = Some(notified);
+                } else {
+                    std::thread::sleep(timeout);
+                }
+                notified_deadline
+            }
+            WaitStrategy::Semaphore => {
+                match sem {
+                    Some(s) if notified_deadline > now_ns() => {
+                        // The alarm wakes the wait at the deadline; samples wake it
+                        // through the producers' notifications.
+                        s.alarm.set(notified_deadline);
+                        ipc::sem::blocking_wait(&s.listener)
+                            .context("waiting for sample notifications failed")?;
+                        // The semaphore does not tell an alarm from a sample wake-up.
+                        w.last_wait_notified = Some(now_ns() < notified_deadline);
+                    }
+                    Some(_) => {}
+                    None => ipc::sleep_until_ns(deadline),
+                }
+                notified_deadline
+            }
+            WaitStrategy::Poll => {
+                std::hint::spin_loop();
+                now_ns()
+            }
+            WaitStrategy::Timer { period_us } => {
+                let period_ns = ((period_us * 1e3) as u64).max(1);
+                let now = now_ns();
+                // A wake-up for a status or staleness deadline is not a tick.
+                if now >= w.next_tick {
+                    w.next_tick += period_ns;
+                }
+                if w.next_tick <= now {
+                    // Ticks lost to a stall are skipped, not run back to back: the
+                    // next tick drains everything that waited anyway.
+                    w.next_tick = now + period_ns;
+                }
+                let planned = w.next_tick.min(deadline);
+                ipc::sleep_until_ns(planned);
+                planned
+            }
+            WaitStrategy::Adaptive {
+                period_us,
+                wake_ahead_us,
+            } => self.wait_adaptive(ports, w, received, deadline, period_us, wake_ahead_us),
         };
-        drop(_guards);
-        Ok(result)
+        Ok(planned_wake)
+    }
+
+    /// The adaptive strategy's wait: sleep until shortly before the next sample of a
+    /// running drive is due, then poll; back off while no drive is due.
+    fn wait_adaptive(
+        &self,
+        ports: &mut [DrivePorts],
+        w: &mut Waiting<'_>,
+        received: usize,
+        deadline: u64,
+        period_us: f64,
+        wake_ahead_us: f64,
+    ) -> u64 {
+        let period_ns = ((period_us * 1e3) as u64).max(1);
+        let ahead_ns = (wake_ahead_us * 1e3) as u64;
+        if received > 0 {
+            w.idle_backoff_ns = 0;
+        }
+        let mut expected: Option<u64> = None;
+        for port in ports.iter_mut() {
+            // (Re)started, or the period changed on SIGHUP.
+            if port
+                .cadence
+                .as_ref()
+                .is_none_or(|c| c.period_ns() != period_ns)
+            {
+                port.cadence = Some(wait::Cadence::new(period_ns));
+            }
+            let running = self
+                .pipelines
+                .get(&port.id)
+                .is_some_and(|p| p.state() == pmtemp_shared::DriveState::Running);
+            if running && let Some(due) = port.cadence.as_ref().and_then(|c| c.next_due_ns()) {
+                expected = Some(expected.map_or(due, |e: u64| e.min(due)));
+            }
+        }
+        let now = now_ns();
+        match expected {
+            Some(due) if now + ahead_ns < due => {
+                // Ask to be woken early by the kernel's usual lateness, so that the
+                // wake-up lands `wake_ahead` before the sample.
+                let target = due
+                    .saturating_sub(ahead_ns + w.lateness.estimate_ns())
+                    .min(deadline);
+                if target > now + MIN_SLEEP_NS {
+                    ipc::sleep_until_ns(target);
+                    w.lateness
+                        .observe(now_ns().saturating_sub(target), period_ns);
+                    target
+                } else {
+                    if received > 0 {
+                        w.lateness.skipped();
+                    }
+                    std::hint::spin_loop();
+                    now
+                }
+            }
+            Some(due) if now < due + period_ns + ahead_ns => {
+                std::hint::spin_loop();
+                now
+            }
+            _ => {
+                // Overdue or idle: back off from one period up to 1 ms so that a
+                // stopped producer does not cost a core.
+                w.idle_backoff_ns = (w.idle_backoff_ns * 2).clamp(period_ns, 1_000_000);
+                let planned = (now + w.idle_backoff_ns).min(deadline);
+                ipc::sleep_until_ns(planned);
+                planned
+            }
+        }
+    }
+}
+
+/// What the waits of [`Daemon::serve`] keep from one pass to the next.
+struct Waiting<'w> {
+    waitset: &'w iceoryx2::waitset::WaitSet<Svc>,
+    /// Whether any sample listener is attached to `waitset` (else the event wait sleeps).
+    has_listeners: bool,
+    idle_backoff_ns: u64,
+    lateness: wait::WakeLateness,
+    /// Timer strategy: the next tick, on absolute deadlines so that the rate does not
+    /// drift with the work done per tick.
+    next_tick: u64,
+    /// Event and semaphore waits: bounded by a few sample gaps, because iceoryx2 can
+    /// lose a wake-up (`pmtemp_shared::wake`).
+    wake: WakeGuard,
+    /// Whether the last event or semaphore wait was notified; `None` while no such wait
+    /// preceded.
+    last_wait_notified: Option<bool>,
+    late_wakeups_logged: u64,
+    polls: Vec<libc::pollfd>,
+    poll_is_listener: Vec<bool>,
+}
+
+impl<'w> Waiting<'w> {
+    fn new(waitset: &'w iceoryx2::waitset::WaitSet<Svc>, has_listeners: bool) -> Self {
+        Self {
+            waitset,
+            has_listeners,
+            idle_backoff_ns: 0,
+            lateness: wait::WakeLateness::default(),
+            next_tick: now_ns(),
+            wake: WakeGuard::new(MAX_WAIT_NS),
+            last_wait_notified: None,
+            late_wakeups_logged: 0,
+            polls: Vec::new(),
+            poll_is_listener: Vec::new(),
+        }
+    }
+
+    /// After a pass drained `received` samples: feeds an event wait's outcome to the
+    /// wake-up bound, and logs lost or late wake-ups as they double.
+    fn after_wait(&mut self, now: u64, received: usize) {
+        let Some(notified) = self.last_wait_notified.take() else {
+            return;
+        };
+        self.wake.after_wait(now, received, notified);
+        if self.wake.late_wakeups() >= self.late_wakeups_logged.max(1) * 2 {
+            self.late_wakeups_logged = self.wake.late_wakeups();
+            tracing::debug!(
+                "{} sample wait(s) ran to their bound and found samples (wake-ups lost or late)",
+                self.late_wakeups_logged
+            );
+        }
     }
 }
