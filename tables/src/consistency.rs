@@ -164,6 +164,12 @@ impl ConsistencyMonitor {
         self.unconfirmed = true;
     }
 
+    /// The latest completed measurement agreed with the state.
+    #[inline]
+    pub fn last_agreed(&self) -> bool {
+        !self.disagreeing
+    }
+
     /// The latest measurement, or the block being collected, disagrees with the state.
     #[inline]
     pub fn inconsistent(&self) -> bool {

@@ -1271,18 +1271,17 @@ impl Estimator {
     fn fuse(&mut self, sample: &InverterSample, e: &Evaluated) {
         let ts = sample.timestamp_ns;
         let period_ns = self.sample_period_hint_ns();
-        if self.fusion.block.started
-            && ts > self.fusion.block.last_ns.saturating_add(self.max_gap_ns)
-        {
-            // A gap: the block ends at its own last sample, so a measurement taken before
-            // the gap is never dated after it.
+        // A break: a pause in the samples longer than a block. The block ends at its
+        // own last sample, so a measurement taken before the break is never dated
+        // after it, nor taken to confirm what follows.
+        let break_ns = self.fusion_interval_ns.min(self.max_gap_ns);
+        if self.fusion.block.started && ts > self.fusion.block.last_ns.saturating_add(break_ns) {
             let block = self.fusion.block;
             self.fusion.block = Block::default();
             self.run_filter(block.last_ns, &block);
         }
         let fu = &mut self.fusion;
-        if fu.last_sample_ns != 0 && ts > fu.last_sample_ns.saturating_add(self.fusion_interval_ns)
-        {
+        if fu.last_sample_ns != 0 && ts > fu.last_sample_ns.saturating_add(break_ns) {
             fu.consistency.after_break();
         }
         fu.last_sample_ns = ts;
@@ -1392,16 +1391,15 @@ impl Estimator {
             let sample_var = (block.raw_sq_sum_c2 / n - mean_c * mean_c).max(0.0) / n;
             let block_sigma = block.sigma_sum_c / n;
             // Successive block means scatter by the noise and the ripple left in them;
-            // their half squared difference estimates a block mean's variance.
-            if fu.previous_block_mean_c.is_finite() {
+            // their half squared difference estimates a block mean's variance. A pair
+            // across a disagreement (a jump) says nothing about that noise: it is
+            // taken only once the measurement is known to agree (below).
+            let pair_var_k2 = if fu.previous_block_mean_c.is_finite() {
                 let d = mean_c - fu.previous_block_mean_c;
-                let v = 0.5 * d * d;
-                fu.block_var_k2 = if fu.block_var_k2.is_finite() {
-                    fu.block_var_k2 + BLOCK_VAR_GAIN * (v - fu.block_var_k2)
-                } else {
-                    v
-                };
-            }
+                0.5 * d * d
+            } else {
+                f64::NAN
+            };
             // The random part only: the voltage model's systematic error at this
             // operating point (`block_sigma`) is carried by the filter's consider
             // parameters, because it does not average away.
@@ -1456,6 +1454,13 @@ impl Estimator {
                     // rather than defend the old state against every new one.
                     fu.filter.reseed_magnet(mean_c, r, block_sigma);
                     fu.consistency.reseeded();
+                    fu.block_var_k2 = f64::NAN;
+                } else if fu.consistency.last_agreed() && pair_var_k2.is_finite() {
+                    fu.block_var_k2 = if fu.block_var_k2.is_finite() {
+                        fu.block_var_k2 + BLOCK_VAR_GAIN * (pair_var_k2 - fu.block_var_k2)
+                    } else {
+                        pair_var_k2
+                    };
                 }
                 if first || verdict == Verdict::Reseed {
                     // The prior's (or the old state's) error is not a lag of the
