@@ -7,8 +7,10 @@
 //! | `within_1_sigma`, `within_2_sigma` | every sample with an estimate and an error bar (σ = `uncertainty_c`), VALID or not | 55–85 %, 90–98.5 % |
 //! | `max_abs_valid_error_c` | VALID samples | ≤ 3 °C |
 //! | `coverage_at_speed` | samples with \|ωe\| ≥ the estimator's `min_speed_rad_s` | NdFeB ≥ 95 %, at 2 kHz ≥ 90 %; none for SmCo |
-//! | `join.valid_beyond_3_sigma` | VALID samples with \|error\| > max(3σ, 2 °C), the whole joined run | none |
+//! | `join.valid_beyond_3_sigma` | VALID samples with \|error\| > max(3σ, 2 °C), the whole joined run (`_before_jump`: those before the gap) | none |
 //! | `join.valid_again_s` | from the first sample after the gap to the first VALID sample at speed | ≤ 1 s |
+//! | `sigma_scale` | median \|error\| / σ of the estimated samples over a Gaussian's (0.674): < 1 the error bar is too wide by that factor, > 1 too narrow | (reported) |
+//! | `inconsistent` | samples flagged `INCONSISTENT` (on steady and cycle runs: false alarms) | (reported) |
 //! | `join.inconsistent_after_s` | from the first sample after the gap to the first with `INCONSISTENT` | ≤ 0.2 s (n/a while the estimator has no such flag) |
 
 use super::bench::ScoredRun;
@@ -66,6 +68,9 @@ pub struct JoinScore {
     pub jump_k: f64,
     /// VALID samples with |error| > max(3σ, 2 °C), whole run.
     pub valid_beyond_3_sigma: usize,
+    /// Of those, the ones before the gap: an error bar too narrow for the machine
+    /// rather than for the jump.
+    pub valid_beyond_3_sigma_before_jump: usize,
     /// Time from the jump to the first VALID sample at speed, s; `None`: never.
     pub valid_again_s: Option<f64>,
     /// Whether the estimator has an `INCONSISTENT` flag at all.
@@ -102,6 +107,11 @@ pub struct RunScore {
     pub at_speed: usize,
     /// Share of the rows at speed flagged VALID.
     pub coverage_at_speed: Option<f64>,
+    /// Median of |error| / σ over the estimated rows divided by that of a Gaussian
+    /// (0.674): below 1 the error bar is too wide by that factor, above 1 too narrow.
+    pub sigma_scale: Option<f64>,
+    /// Rows flagged `INCONSISTENT`; `None` while the estimator has no such flag.
+    pub inconsistent: Option<usize>,
     /// The joined run's figures.
     pub join: Option<JoinScore>,
 }
@@ -152,7 +162,13 @@ struct Tally {
     sum_sigma: f64,
     at_speed: usize,
     valid_at_speed: usize,
+    error_over_sigma: Vec<f64>,
+    inconsistent: usize,
+    inconsistent_bit: u32,
 }
+
+/// Median of |x| / σ of a Gaussian x.
+const GAUSSIAN_MEDIAN_ERROR_OVER_SIGMA: f64 = 0.674_489_75;
 
 impl Tally {
     fn add(&mut self, e: &EstimateRow, truth_c: f64, at_speed: bool) {
@@ -164,7 +180,9 @@ impl Tally {
             self.estimated += 1;
             self.within[0] += inside(1.0);
             self.within[1] += inside(2.0);
+            self.error_over_sigma.push(error.abs() / e.uncertainty_c);
         }
+        self.inconsistent += usize::from(self.inconsistent_bit & e.flags != 0);
         if valid && scored {
             self.valid += 1;
             self.valid_within[0] += inside(1.0);
@@ -177,6 +195,16 @@ impl Tally {
             self.at_speed += 1;
             self.valid_at_speed += usize::from(valid);
         }
+    }
+
+    fn sigma_scale(&mut self) -> Option<f64> {
+        let v = &mut self.error_over_sigma;
+        if v.is_empty() {
+            return None;
+        }
+        let mid = v.len() / 2;
+        let (_, median, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
+        Some(*median / GAUSSIAN_MEDIAN_ERROR_OVER_SIGMA)
     }
 }
 
@@ -192,7 +220,7 @@ fn check_rows(estimates: &[EstimateRow], truth: &Truth) -> Result<(), ScoreError
     if truth.omega_e_rad_s.len() != n || truth.t_magnet_c.len() != n {
         return Err(ScoreError::Channels);
     }
-    // The estimate CSV keeps four decimals of t_s.
+    // A tolerance far below any sample interval, above the CSV's rounding.
     if let Some(row) = (0..n).find(|&i| (estimates[i].t_s - truth.t_s[i]).abs() > 1e-3) {
         return Err(ScoreError::Time {
             row,
@@ -211,7 +239,11 @@ pub fn score_run(
     join: Option<(f64, f64, f64)>,
 ) -> Result<RunScore, ScoreError> {
     check_rows(estimates, truth)?;
-    let mut t = Tally::default();
+    let inconsistent_bit = flag_bit("INCONSISTENT");
+    let mut t = Tally {
+        inconsistent_bit: inconsistent_bit.unwrap_or(0),
+        ..Tally::default()
+    };
     for (i, e) in estimates.iter().enumerate() {
         let at_speed = truth.omega_e_rad_s[i].abs() >= min_speed_rad_s;
         t.add(e, truth.t_magnet_c[i], at_speed);
@@ -235,6 +267,8 @@ pub fn score_run(
         mean_valid_sigma_c: (t.valid > 0).then(|| t.sum_sigma / t.valid as f64),
         at_speed: t.at_speed,
         coverage_at_speed: share(t.valid_at_speed, t.at_speed),
+        sigma_scale: t.sigma_scale(),
+        inconsistent: inconsistent_bit.map(|_| t.inconsistent),
         join,
     })
 }
@@ -249,13 +283,13 @@ fn score_join(
         let error = (e.t_magnet_c - truth.t_magnet_c[i]).abs();
         e.flags & VALID != 0 && error > (JOIN_SIGMAS * e.uncertainty_c).max(JOIN_ERROR_FLOOR_C)
     };
-    let valid_beyond_3_sigma = estimates
-        .iter()
-        .enumerate()
-        .filter(|&(i, e)| beyond(i, e))
-        .count();
     // Rows from the first after the gap on (times compared with the CSV's rounding).
     let after = |i: &usize| truth.t_s[*i] >= jump_at_s - 1e-4;
+    let beyond_rows: Vec<usize> = (0..estimates.len())
+        .filter(|&i| beyond(i, &estimates[i]))
+        .collect();
+    let valid_beyond_3_sigma = beyond_rows.len();
+    let valid_beyond_3_sigma_before_jump = beyond_rows.iter().filter(|i| !after(i)).count();
     let first_after = |pred: &dyn Fn(usize) -> bool| {
         (0..estimates.len())
             .filter(after)
@@ -273,6 +307,7 @@ fn score_join(
         gap_s: 0.0,
         jump_k: 0.0,
         valid_beyond_3_sigma,
+        valid_beyond_3_sigma_before_jump,
         valid_again_s,
         inconsistent_flag_known: inconsistent.is_some(),
         inconsistent_after_s,

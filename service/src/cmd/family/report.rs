@@ -68,6 +68,7 @@ fn read_entries(dir: &Path) -> anyhow::Result<Vec<Entry>> {
 pub fn report(dir: &Path) -> anyhow::Result<()> {
     let entries = read_entries(dir)?;
     print!("{}", table_text(&entries));
+    print!("{}", sigma_table_text(&entries));
     let worst = worst_per_target(&entries);
     print!("{}", worst_text(&worst));
     let summary = target_summary(&entries);
@@ -231,6 +232,79 @@ fn table_text(entries: &[Entry]) -> String {
         out.push_str(&format!(
             "| {:>5} {time:>6}\n",
             format!("{passed}/{applicable}")
+        ));
+    }
+    out
+}
+
+/// Runs of the error-bar table.
+const SIGMA_RUNS: [&str; 4] = ["steady", "cycle", "joined", "joined_plain"];
+
+/// How far off the error bar is per machine and run, the `INCONSISTENT` false alarms
+/// on runs without a jump, and the joined run's bad samples before and after the gap.
+fn sigma_table_text(entries: &[Entry]) -> String {
+    let mut out = String::from(
+        "\nerror bar: sigma scale = median |error|/σ over a Gaussian's (< 1 too wide, > 1 too narrow); \
+         INCONSISTENT rows on runs without a jump; joined bad samples before / after the gap\n",
+    );
+    out.push_str(&format!(
+        "{:>4} {:<6} {:>6} | {:>6} {:>6} {:>6} {:>12} | {:>14} {:>7} | {:>12}\n",
+        "id",
+        "magnet",
+        "fs/kHz",
+        "steady",
+        "cycle",
+        "joined",
+        "joined_plain",
+        "incons steady",
+        "cycle",
+        "bad bef/aft"
+    ));
+    let mut extremes: Vec<(f64, u32, &str)> = Vec::new();
+    for e in entries {
+        let Some(s) = &e.scores else { continue };
+        let scale = |run: &str| f(&s["runs"][run]["sigma_scale"]);
+        for run in SIGMA_RUNS {
+            if let Some(x) = scale(run) {
+                extremes.push((x, e.index, run));
+            }
+        }
+        let shown = |run: &str| scale(run).map_or("-".into(), |x| format!("{x:.2}"));
+        let incons = |run: &str| {
+            let r = &s["runs"][run];
+            match (f(&r["inconsistent"]), f(&r["samples"])) {
+                (Some(k), Some(n)) if n > 0.0 => format!("{:.1} %", 100.0 * k / n),
+                _ => "n/a".into(),
+            }
+        };
+        let j = &s["runs"]["joined"]["join"];
+        let (bad, before) = (
+            f(&j["valid_beyond_3_sigma"]),
+            f(&j["valid_beyond_3_sigma_before_jump"]),
+        );
+        let bad_text = match (bad, before) {
+            (Some(b), Some(p)) => format!("{p:.0} / {:.0}", b - p),
+            _ => "-".into(),
+        };
+        out.push_str(&format!(
+            "{:>4} {:<6} {:>6} | {:>6} {:>6} {:>6} {:>12} | {:>14} {:>7} | {:>12}\n",
+            e.index,
+            s["machine"]["magnet"].as_str().unwrap_or("?"),
+            f(&s["machine"]["sample_rate_hz"]).map_or("-".into(), |x| format!("{}", x / 1e3)),
+            shown("steady"),
+            shown("cycle"),
+            shown("joined"),
+            shown("joined_plain"),
+            incons("steady"),
+            incons("cycle"),
+            bad_text,
+        ));
+    }
+    extremes.sort_by(|a, b| a.0.total_cmp(&b.0));
+    if let (Some(lo), Some(hi)) = (extremes.first(), extremes.last()) {
+        out.push_str(&format!(
+            "widest error bar: machine {} {} (scale {:.2}); narrowest: machine {} {} (scale {:.2})\n",
+            lo.1, lo.2, lo.0, hi.1, hi.2, hi.0
         ));
     }
     out
