@@ -82,6 +82,8 @@ a, b = text.find(begin), text.find(end)
 if a < 0 or b < a:
     sys.exit(f"{path}: markers of section {name} not found")
 body = open(body_file, encoding="utf-8").read().strip()
+while "\n\n\n" in body:
+    body = body.replace("\n\n\n", "\n\n")
 text = text[: a + len(begin)] + "\n" + body + "\n" + text[b:]
 open(path, "w", encoding="utf-8").write(text)
 EOF
@@ -113,7 +115,7 @@ run_accuracy() {
 
 run_loadtest() {
   cargo build --release -p pmtemp-service --bin pmtemp
-  local pmtemp=target/release/pmtemp body=$work/loadtest.md
+  local pmtemp=${CARGO_TARGET_DIR:-target}/release/pmtemp body=$work/loadtest.md
   local latency_s=${LATENCY_S:-30} capacity_s=${CAPACITY_S:-60}
   local drives=${CAPACITY_DRIVES:-4,8,16,24,32}
   local lat=(loadtest --rate 20000 --duration "$latency_s" --transport both --wait event
