@@ -160,6 +160,11 @@ pub struct EstimatorConfig {
     pub fusion: bool,
     /// Measurement interval of the fusion filter (default 20 ms).
     pub fusion_interval_s: f64,
+    /// Ratio of the voltage model's error where the estimator works to the table's
+    /// cross-validated `sigma_v` (default 1). Calibration measures `sigma_v` at a
+    /// node left out of the table, an interpolation across twice the node spacing;
+    /// between nodes that are all present the error is smaller.
+    pub held_out_sigma_ratio: f64,
     /// Largest one-sigma uncertainty with which a fused estimate is still `VALID`
     /// (default 2 °C: a `VALID` estimate is then within about 4 °C at two sigma).
     pub max_valid_uncertainty_c: f64,
@@ -232,6 +237,7 @@ impl Default for EstimatorConfig {
             plausibility_filter_time_constant_s: 0.01,
             fusion: true,
             fusion_interval_s: 0.02,
+            held_out_sigma_ratio: 1.0,
             max_valid_uncertainty_c: 2.0,
             prediction_noise_k2_per_s: 0.05,
             heating_rate_noise_k2_per_s3: 1e-4,
@@ -375,6 +381,7 @@ impl EstimatorConfig {
             ("max_sample_gap_s", self.max_sample_gap_s),
             ("blend_width_c", self.blend_width_c),
             ("fusion_interval_s", self.fusion_interval_s),
+            ("held_out_sigma_ratio", self.held_out_sigma_ratio),
             ("max_valid_uncertainty_c", self.max_valid_uncertainty_c),
             ("winding_sensor_var_k2", self.winding_sensor_var_k2),
             ("max_prediction_gap_s", self.max_prediction_gap_s),
@@ -1192,7 +1199,8 @@ impl Estimator {
         // margin where the sample stops being used: the second motor's regenerative
         // braking (iq −110 A at 450-600 rad/s, a third of the weight on such nodes)
         // reads 2 °C high where the error bar said 0.8 °C.
-        let sigma_dvq_v = sigma_dvq_v * (1.0 + eq3.extrapolation);
+        let sigma_dvq_v =
+            sigma_dvq_v * self.config.held_out_sigma_ratio * (1.0 + eq3.extrapolation);
         out.t_magnet_raw_c = raw_c;
         self.state.table_in_use = table_in_use as u8;
         self.state.parameter_set = eq3.set_index;
@@ -1309,8 +1317,12 @@ impl Estimator {
             b.usable_omega_sum_rad_s += e.omega_abs_rad_s;
             b.usable_id_sum_a += e.id_a;
             b.usable_iq_sum_a += e.iq_a;
-            if b.usable >= PROVISIONAL_MIN_SAMPLES && fu.filter.has_measured() {
-                judge_running_mean(&fu.filter, fu.block_var_k2, &mut fu.consistency, b);
+            let full_block_samples = self.fusion_interval_ns / period_ns.max(1);
+            if b.usable >= PROVISIONAL_MIN_SAMPLES.max((full_block_samples / 4) as u32)
+                && fu.filter.has_measured()
+            {
+                let block_var_k2 = fu.block_var_k2 * full_block_samples as f64 / b.usable as f64;
+                judge_running_mean(&fu.filter, block_var_k2, &mut fu.consistency, b);
             }
         }
         if e.thermal_ok {
@@ -1609,6 +1621,8 @@ const BLOCK_VAR_GAIN: f64 = 0.05;
 
 /// Judges the running mean of the block being collected against the filter's state,
 /// so that a jump is not `VALID` for the rest of the block it falls in.
+/// `block_var_k2` is the variance of a mean of as many samples as the block has so far
+/// (a part of a block averages less of the ripple than a whole one).
 #[inline]
 fn judge_running_mean(
     filter: &FusionFilter,

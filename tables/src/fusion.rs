@@ -300,10 +300,11 @@ impl FusionFilter {
     pub fn magnet_innovation_var_k2(&self, r_k2: f64, systematic_c: f64) -> f64 {
         let (shared_var, local_var) = split_systematic(systematic_c);
         let p = &self.p;
-        // Var(Tm + g + l) with the consider parameters of the new point: the part of
-        // the new g, l that the state is correlated with is the part it shares with
-        // the old ones, which is what `move_consider` keeps.
-        p[(TM, TM)] + shared_var + local_var + 2.0 * (p[(TM, SHARED)] + p[(TM, LOCAL)]) + r_k2
+        // Var(Tm + g + l) with the consider parameters of the new point, its local part
+        // taken as unrelated to the old one's: the block may lie at another operating
+        // point than the last measurement, and a smaller variance would call every
+        // step to a new point a disagreement.
+        p[(TM, TM)] + shared_var + local_var + 2.0 * p[(TM, SHARED)] + r_k2
     }
 
     /// A consider parameter at the new operating point: of variance `new_var`, of which
