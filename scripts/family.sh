@@ -86,7 +86,7 @@ run_machine() {
   local started=$SECONDS
   step() {
     if ! "$@" >>log.txt 2>&1; then
-      { echo "${*:2:2} failed: $*"; tail -n 5 log.txt; } >error.txt
+      { echo "failed: pmtemp ${*:2}"; tail -n 5 log.txt; } >error.txt
       return 1
     fi
   }
@@ -103,7 +103,7 @@ run_machine() {
   step "$pmtemp" estimate --tables thermal.pmtt --data cycle.pmrec --out cycle-est.csv || return 0
   step "$pmtemp" estimate --tables thermal.pmtt --data joined.pmrec --out joined-est.csv || return 0
   step "$pmtemp" estimate --tables plain.pmtt --data joined.pmrec --out joined_plain-est.csv || return 0
-  step "$pmtemp" family score --machine "$k" --dir . || return 0
+  step "$pmtemp" family score --dir . || return 0
   echo $((SECONDS - started)) >elapsed_s
   if [[ $keep -eq 0 ]]; then
     rm -f ./*.pmrec ./*-est.csv

@@ -6,7 +6,7 @@
 //!   calibration and thermal-identification scenarios (`<run>.toml`, for `pmtemp
 //!   simulate`), its scored recordings (`steady`, `cycle`, `joined` `.pmrec`, with the
 //!   true magnet temperature as channel `t_magnet_true_c`) and `machine.json`;
-//! - `score --machine K --dir D` reads the estimates `pmtemp estimate` wrote
+//! - `score --dir D` reads the estimates `pmtemp estimate` wrote
 //!   (`<evaluation>-est.csv`, see [`EVALUATIONS`]) and writes `scores.json`;
 //! - `report --dir OUT` prints one row per machine and the worst machine per score,
 //!   and writes `OUT/family.json`.
@@ -40,11 +40,9 @@ pub enum Action {
         #[arg(long)]
         dir: PathBuf,
     },
-    /// Score the estimates of machine K in DIR; writes DIR/scores.json.
+    /// Score the estimates in DIR (of the machine its machine.json names); writes
+    /// DIR/scores.json.
     Score {
-        /// Machine index in the family.
-        #[arg(long)]
-        machine: u32,
         /// Directory `prepare` wrote and the estimates are in.
         #[arg(long)]
         dir: PathBuf,
@@ -71,7 +69,7 @@ pub const EVALUATIONS: [(&str, ScoredRun); 4] = [
 pub fn run(args: Args) -> anyhow::Result<()> {
     match args.action {
         Action::Prepare { machine, dir } => prepare(machine, &dir),
-        Action::Score { machine, dir } => score_machine(machine, &dir),
+        Action::Score { dir } => score_machine(&dir),
         Action::Report { dir } => report::report(&dir),
     }
 }
@@ -221,8 +219,31 @@ pub(crate) fn machine_summary(m: &FamilyMachine) -> Value {
     })
 }
 
-fn score_machine(index: u32, dir: &Path) -> anyhow::Result<()> {
-    let m = FamilyMachine::draw(index);
+/// The machine `prepare` wrote into `dir`, checked against the family's draw: a
+/// directory of another version of the family would be scored against the wrong truth.
+fn machine_of(dir: &Path) -> anyhow::Result<FamilyMachine> {
+    let path = dir.join("machine.json");
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "cannot read {} (written by `pmtemp family prepare`)",
+            path.display()
+        )
+    })?;
+    let written: FamilyMachine = serde_json::from_str(&text)
+        .with_context(|| format!("{} is not a family machine", path.display()))?;
+    let m = FamilyMachine::draw(written.index);
+    if m != written {
+        bail!(
+            "{}: not the family's machine {} of this pmtemp (written by another version?); run `pmtemp family prepare` again",
+            path.display(),
+            written.index
+        );
+    }
+    Ok(m)
+}
+
+fn score_machine(dir: &Path) -> anyhow::Result<()> {
+    let m = machine_of(dir)?;
     let mut runs = BTreeMap::new();
     for (name, run) in EVALUATIONS {
         runs.insert(name, score_evaluation(&m, dir, name, run)?);
