@@ -1,4 +1,4 @@
-//! Bad rows are samples, not files (issue 14): a row with NaN, an empty cell or an
+//! Bad rows are samples, not files: a row with NaN, an empty cell or an
 //! out-of-range value is one `BAD_INPUT` output row of `pmtemp estimate` and is dropped
 //! from its segment (and counted) by `calibrate` and `diagnose`; a row that cannot be
 //! read stops the command with file, line and column, unless `--skip-bad-rows`.

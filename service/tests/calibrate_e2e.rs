@@ -3,7 +3,7 @@
 //! 3600 min⁻¹ including 3000 min⁻¹, which was not calibrated; mixed id and iq; magnet
 //! heating from 30 to past 90 °C) with the daemon's estimator, sample by sample.
 //!
-//! Target (issue 4): max |error| ≤ 3 °C and RMS ≤ 1 °C over valid steady samples, with
+//! Target: max |error| ≤ 3 °C and RMS ≤ 1 °C over valid steady samples, with
 //! coverage ≥ 90 %.
 //!
 //! The validation scenarios compress the thermal run 30-fold (the magnet heats at up to

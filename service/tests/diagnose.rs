@@ -1,4 +1,4 @@
-//! Closing the loop on the software bench (issue 7): calibrate on the paper's
+//! Closing the loop on the software bench: calibrate on the paper's
 //! calibration recordings, where DC-link voltage, switching frequency and heatsink are
 //! constant and the winding follows the magnet, then diagnose recordings in which one
 //! of them moves. Diagnosis must name the effect and its channel, and on a *separate*
@@ -388,7 +388,7 @@ fn the_command_adds_effects_until_none_is_left() {
     assert_eq!(again, extended);
 }
 
-/// Issue 12: a 2 kHz recording with 0.5 s holds (and 0.4 s) is diagnosed on the same
+/// A 2 kHz recording with 0.5 s holds (and 0.4 s) is diagnosed on the same
 /// steady segments calibration would take from it; it used to be refused ("only 0
 /// usable steady segments") because diagnosis demanded the estimator's hold-off on top
 /// of calibration's settling time.
@@ -443,7 +443,7 @@ fn short_holds_at_2_khz_are_diagnosed_on_calibrations_segments() {
     }
 }
 
-/// Issue 12: calibration's `sigma_v` is cross-validated between its own points and
+/// Calibration's `sigma_v` is cross-validated between its own points and
 /// knows nothing of conditions the bench did not have (the drive cycle's heatsink runs
 /// 22 K warmer than the calibration's). Diagnosing one drive-cycle recording raises
 /// each table's sigma to the residual left there; on another recording of the cycle

@@ -461,7 +461,7 @@ fn a_speed_profile_drives_the_speed_and_steps_may_not_give_one() {
     assert_eq!(e.key(), Some("speed_profile_rpm.points"), "{e}");
 }
 
-/// The continuous-operation scenarios of issue 12: thermal network (nothing scripted),
+/// The continuous-operation scenarios: thermal network (nothing scripted),
 /// real time, coolant recorded.
 const CONTINUOUS: &[&str] = &[
     "thermal-id",

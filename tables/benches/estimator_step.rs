@@ -144,7 +144,7 @@ fn bench_cpu(c: &mut Criterion<ThreadCpuTime>) {
 }
 
 /// `model()` with the extension calibration adds when stage 1 finds the flux's bend in
-/// temperature (coefficients of the default motor's calibration, session 11): what a
+/// temperature (coefficients of the default motor's calibration): what a
 /// calibrated table file costs per step.
 fn model_with_flux_bend() -> CalibratedModel {
     let mut m = model();

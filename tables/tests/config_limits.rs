@@ -1,6 +1,6 @@
 //! `EstimatorConfig::validate` refuses plausibility limits and range margins that would
 //! switch a check off (non-finite, or beyond what a drive can physically reach), for
-//! library users as for the daemon, and names the field in the error (issue 18).
+//! library users as for the daemon, and names the field in the error.
 
 mod common;
 

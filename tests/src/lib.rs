@@ -24,7 +24,7 @@ use pmtemp_shared::{DriveState, DriveStatus, InverterSample, ServiceNames, Tempe
 
 /// Largest |estimate − thermocouple| accepted for a VALID, settled estimate, °C.
 ///
-/// Offline, the built-in calibrated tables stay within 3 °C on steady samples (issue 4);
+/// Offline, the built-in calibrated tables stay within 3 °C on steady samples;
 /// live, every valid estimate counts, including the first ones after a current step,
 /// and the magnet heats about 2 K/s in `demo-heatup`, so the filter lags. The demo
 /// measured 4.9 °C max on a loaded machine; the margin covers scheduling noise.

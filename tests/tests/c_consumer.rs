@@ -1,4 +1,4 @@
-//! A C consumer against the real daemon (issue 15): `client/tests/c/live.c`, compiled
+//! A C consumer against the real daemon: `client/tests/c/live.c`, compiled
 //! against `pmtemp_client.h` and linked with `libpmtemp_client.so`, reads a live
 //! `pmtemp serve` fed by `pmtemp produce`; every estimate it prints must be one the
 //! daemon published, with the same values (compared with an observer that subscribed to

@@ -1,4 +1,4 @@
-//! The consumer group (issue 15): protection software under an account of its own reads
+//! The consumer group: protection software under an account of its own reads
 //! the daemon's estimates from the board (`pmtemp_client::BoardReader`) when its user is
 //! in the daemon's `[consumer_group]`, and gets a permission error naming the group when
 //! it is not. Real processes: a daemon and producer as root, the readers (Rust:

@@ -3,7 +3,7 @@
 //! names the limit and the nodes holding the slots, and the daemon logs that the table is
 //! full (and when it has room again).
 //!
-//! And the daemon cannot be kept down by a consumer (issue 15): a program that creates a
+//! And the daemon cannot be kept down by a consumer: a program that creates a
 //! drive's estimates service with iceoryx2's default settings (`open_or_create()`) before
 //! the daemon starts does not make `pmtemp serve` exit; the daemon names the node holding
 //! the service and what to do, keeps retrying, and serves within one second after that
@@ -74,7 +74,7 @@ fn c_connect(ns: &str) -> (i32, String) {
     (rc, text.to_string_lossy().into_owned())
 }
 
-/// Issue 18, 17th subscriber: with the daemon's subscriber limit full, a client (Rust
+/// 17th subscriber: with the daemon's subscriber limit full, a client (Rust
 /// and C) is refused with the limit's own error at once, a client that was waiting for
 /// the daemon and lost the race reports the refusal and its `latest()` keeps answering,
 /// and the daemon logs the full table. Times are printed (`--nocapture`), not asserted;
@@ -196,7 +196,7 @@ enum Leave {
     Kill9,
 }
 
-/// Issue 15's "done means": a consumer process that created the estimates service with
+/// a consumer process that created the estimates service with
 /// iceoryx2's defaults before the daemon started; the daemon logs who holds it and keeps
 /// running, and serves within one second after that process is gone.
 fn squatter_blocks_the_daemon_until_it_leaves(leave: Leave) {
@@ -298,7 +298,7 @@ fn a_killed_consumer_holding_the_estimates_service_does_not_keep_the_daemon_down
     squatter_blocks_the_daemon_until_it_leaves(Leave::Kill9);
 }
 
-/// Issue 18, observers use a separate limit: with `[limits] clients = 2, observers = 1`,
+/// Observers use a separate limit: with `[limits] clients = 2, observers = 1`,
 /// two protection clients fill their table and a third is refused naming the limit of 2,
 /// while `pmtemp watch --once` still shows the drive (it reads the observer services);
 /// with the one observer slot taken, a watcher is refused with a message about the

@@ -1,4 +1,4 @@
-//! Issue 12's figures, measured the way a user gets them: the real `pmtemp` binary
+//! The continuous-operation figures, measured the way a user gets them: the real `pmtemp` binary
 //! simulates the calibration set, calibrates with a thermal model, diagnoses the
 //! thermal-identification run and a heat run of the inverter (which adds the heatsink
 //! effect the bench never varied), and `estimate --json` scores the duty-cycle
@@ -173,7 +173,7 @@ fn diagnosed_tables_estimate_through_drive_cycles_and_standstill() {
 /// The same flow on a second motor nobody tuned the estimator for (3 pole pairs, more
 /// flux and inductance, another magnet grade): its own calibration set, thermal
 /// identification and heat run, scored on its steps at 10 kHz and on its drive cycle.
-/// The bounds are what it reaches today (README, issue 12), not the default motor's.
+/// The bounds are what it reaches today (docs/RESULTS.md), not the default motor's.
 #[test]
 #[cfg_attr(debug_assertions, ignore = "slow in debug: run with --release")]
 fn a_second_motor_goes_through_the_same_flow() {
@@ -249,7 +249,7 @@ fn a_second_motor_goes_through_the_same_flow() {
         "second-motor-cycle: {c}"
     );
     // The error bar doubles between table nodes that calibration filled without a
-    // measured point nearby (session 12): 87.3 % → 97.9 %. Before, its regenerative
+    // measured point nearby: 87.3 % → 97.9 %. Before, its regenerative
     // braking (iq −110 A at 450-600 rad/s) read 2 °C high with a sigma of 0.8 °C.
     assert!(
         num(&c, "uncertainty", "within_2_sigma") >= 0.95,

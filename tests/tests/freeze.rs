@@ -1,4 +1,4 @@
-//! Issue 18, data age with real processes: a daemon frozen for 0.3 s (SIGSTOP, as this
+//! Data age with real processes: a daemon frozen for 0.3 s (SIGSTOP, as this
 //! kind of machine does by itself for shorter times) publishes its backlog with new
 //! publish times when it resumes. Those estimates describe the magnet as it was before
 //! the freeze, so a protection client with `max_age` 50 ms must not take any of them as

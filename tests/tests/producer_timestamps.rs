@@ -1,5 +1,5 @@
 //! A live simulation is stamped with its deadlines, the instants its samples stand
-//! for, also through a stall of the producer (issues 12 and 18).
+//! for, also through a stall of the producer .
 //!
 //! Stamped at publish, the catch-up burst after a stall had its intervals compressed
 //! (twenty samples of a 10 ms stall published within microseconds): eq. (3)'s

@@ -1,4 +1,4 @@
-//! One producer per drive (issue 18), with real processes:
+//! One producer per drive, with real processes:
 //!
 //! * a second `pmtemp produce` on a drive that already has one is refused by iceoryx2
 //!   (`qos::SAMPLE_MAX_PUBLISHERS` = 1) and says which node holds the drive; the first
@@ -384,7 +384,7 @@ fn two_producers_on_the_uds_transport_are_a_fault_naming_both() {
 }
 
 /// SIGTERM ends a producer promptly, both while it publishes and while it waits for its
-/// first subscriber (issue 18 asks for 100 ms; measured 7 ms by hand, see the README).
+/// first subscriber (the target is 100 ms; 7 ms measured by hand).
 /// The bound here is loose because this machine freezes for up to 100 ms by itself.
 #[test]
 fn sigterm_ends_a_producer_promptly_publishing_or_waiting() {
@@ -404,7 +404,7 @@ fn sigterm_ends_a_producer_promptly_publishing_or_waiting() {
     }
 }
 
-/// Issue 18's case in full: two producers on one drive for 60 s, each stalling for
+/// The case in full: two producers on one drive for 60 s, each stalling for
 /// 100 ms at random moments (SIGSTOP/SIGCONT, as a loaded machine does), so that their
 /// sequences cross again and again. No VALID estimate is made of both motors' data (it
 /// would lie between them: 24 °C from either motor's truth in the run the issue

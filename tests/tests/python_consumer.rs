@@ -1,4 +1,4 @@
-//! The Python consumer against the real daemon (issue 15): `client/examples/consumer.py`,
+//! The Python consumer against the real daemon: `client/examples/consumer.py`,
 //! on iceoryx2's own Python bindings (PyPI `iceoryx2==0.10.0`) and nothing of pmtemp's,
 //! reads a live `pmtemp serve` fed by `pmtemp produce`; every estimate it prints must be
 //! one the daemon published, with the same values (compared with an observer that

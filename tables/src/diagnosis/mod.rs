@@ -1,6 +1,6 @@
 //! Diagnosis: find the residual of a calibrated model on recordings with a magnet
 //! thermocouple, trace it to an effect the model lacks, and add that effect as a
-//! [`ModelExtension`] term (the loop of issue 7).
+//! [`ModelExtension`] term (closing the loop).
 //!
 //! ## Residual
 //! On every steady segment (averages of every channel, [`SegmentReport`]) the model's
