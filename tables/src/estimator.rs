@@ -73,8 +73,12 @@
 //! ## What is output
 //! * `flags`: every reason that applies to this sample, and `VALID` when the output
 //!   may be used. With fusion: the filter has started, `uncertainty_c` is at most
-//!   `max_valid_uncertainty_c`, and the sample itself is not `BAD_INPUT` or
-//!   `OUT_OF_ORDER`; a `TRANSIENT`, `LOW_SPEED` or `PREDICTED` sample can be `VALID`.
+//!   `max_valid_uncertainty_c`, the sample itself is not `BAD_INPUT` or
+//!   `OUT_OF_ORDER`, and the filter still fits its measurements
+//!   ([`crate::consistency`]: `INCONSISTENT` while the latest measurement, or the block
+//!   being collected, lies beyond 3σ of the estimate; after a pause in the samples
+//!   longer than a block, not `VALID` until a measurement agrees); a `TRANSIENT`,
+//!   `LOW_SPEED` or `PREDICTED` sample can be `VALID`.
 //!   `SETTLING` until the fusion filter has its first measurement. Without fusion:
 //!   `VALID` exactly when this sample was usable and the low-pass has had
 //!   `settle_time_s` of usable input since its (re)start. `STALE_INPUT` is never set
