@@ -34,8 +34,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let drives = daemon::config::load_drives(&config, &args.config)?;
         for d in &drives {
             println!(
-                "drive {}: tables {} (motor {}), decimation {}, staleness {} ms",
-                d.config.id, d.table_label, d.motor_id, d.decimation, d.staleness_timeout_ms
+                "drive {}: tables {} (motor {}), decimation {}, staleness {} ms, predicts \
+                 across pauses up to {} s",
+                d.config.id,
+                d.table_label,
+                d.motor_id,
+                d.decimation,
+                d.staleness_timeout_ms,
+                d.max_pause_prediction_s
             );
         }
         println!("{}: OK", args.config.display());

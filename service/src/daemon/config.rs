@@ -119,6 +119,9 @@ pub struct DriveConfig {
     /// Overrides the global `staleness_timeout_ms` for this drive.
     #[serde(default)]
     pub staleness_timeout_ms: Option<f64>,
+    /// Overrides the global `max_pause_prediction_s` for this drive.
+    #[serde(default)]
+    pub max_pause_prediction_s: Option<f64>,
     /// Estimator settings; absent keys take the estimator's defaults.
     #[serde(default)]
     pub estimator: EstimatorConfig,
@@ -138,6 +141,11 @@ pub struct Config {
     pub staleness_timeout_ms: f64,
     #[serde(default = "default_status_ms")]
     pub status_period_ms: f64,
+    /// The longest pause without samples the estimator predicts across, seconds; a
+    /// longer one resets it. Absent: each drive's `estimator.max_prediction_gap_s`, the
+    /// estimator's own bound.
+    #[serde(default)]
+    pub max_pause_prediction_s: Option<f64>,
     #[serde(default)]
     pub wait: WaitStrategy,
     #[serde(default)]
@@ -338,6 +346,23 @@ impl Config {
             if let Some(ms) = d.staleness_timeout_ms {
                 check_ms(&key("staleness_timeout_ms"), ms, 0.1, 600_000.0)?;
             }
+            let (bound_key, bound) = match d.max_pause_prediction_s {
+                Some(s) => (key("max_pause_prediction_s"), Some(s)),
+                None => (
+                    format!("max_pause_prediction_s (for drives[{i}])"),
+                    self.max_pause_prediction_s,
+                ),
+            };
+            if let Some(bound) = bound {
+                let staleness_ms = d.staleness_timeout_ms.unwrap_or(self.staleness_timeout_ms);
+                check_pause_bound(
+                    &bound_key,
+                    bound,
+                    staleness_ms,
+                    &key("estimator"),
+                    &d.estimator,
+                )?;
+            }
             check_estimator_limits(&key("estimator"), &d.estimator)?;
         }
         Ok(())
@@ -358,6 +383,33 @@ fn check_estimator_limits(prefix: &str, e: &EstimatorConfig) -> Result<(), Strin
                  (a limit beyond what a drive can reach switches its plausibility check off)"
             ));
         }
+    }
+    Ok(())
+}
+
+/// `max_pause_prediction_s` lies between the drive's staleness timeout (a shorter gap is
+/// no pause: the drive never went stale) and the estimator's own bound
+/// `max_prediction_gap_s`, beyond which its filter restarts anyway.
+fn check_pause_bound(
+    key: &str,
+    bound_s: f64,
+    staleness_ms: f64,
+    estimator_key: &str,
+    e: &EstimatorConfig,
+) -> Result<(), String> {
+    let min_s = staleness_ms / 1e3;
+    let max_s = e.max_prediction_gap_s;
+    if !max_s.is_finite() || max_s <= 0.0 {
+        // The estimator refuses its own setting, naming it, when the tables load.
+        return Ok(());
+    }
+    if !(bound_s.is_finite() && (min_s..=max_s).contains(&bound_s)) {
+        return Err(format!(
+            "{key} = {bound_s}: must be between the drive's staleness timeout ({min_s} s: a \
+             shorter gap is no pause) and {estimator_key}.max_prediction_gap_s ({max_s} s: \
+             beyond it the estimator restarts its filter anyway); lower it, or raise \
+             {estimator_key}.max_prediction_gap_s"
+        ));
     }
     Ok(())
 }
@@ -388,6 +440,9 @@ pub struct LoadedDrive {
     pub motor_id: String,
     pub decimation: u32,
     pub staleness_timeout_ms: f64,
+    /// The longest pause predicted across (`max_pause_prediction_s`, else the
+    /// estimator's `max_prediction_gap_s`).
+    pub max_pause_prediction_s: f64,
 }
 
 impl std::fmt::Debug for LoadedDrive {
@@ -492,6 +547,10 @@ pub fn load_drives(config: &Config, config_path: &Path) -> Result<Vec<LoadedDriv
             staleness_timeout_ms: d
                 .staleness_timeout_ms
                 .unwrap_or(config.staleness_timeout_ms),
+            max_pause_prediction_s: d
+                .max_pause_prediction_s
+                .or(config.max_pause_prediction_s)
+                .unwrap_or(d.estimator.max_prediction_gap_s),
         });
     }
     Ok(out)
@@ -727,6 +786,57 @@ tables = "builtin"
         for level in ["error", "warn", "info", "debug", "trace"] {
             let c = parse(&format!("log_level = \"{level}\"\n{MINIMAL}")).unwrap();
             assert_eq!(c.log_level.as_str(), level);
+        }
+    }
+
+    #[test]
+    fn the_pause_prediction_bound_defaults_to_the_estimators_and_is_checked() {
+        let path = Path::new("/etc/pmtemp/pmtemp.toml");
+        let c = parse(MINIMAL).unwrap();
+        let d = &load_drives(&c, path).unwrap()[0];
+        assert_eq!(
+            d.max_pause_prediction_s,
+            EstimatorConfig::default().max_prediction_gap_s
+        );
+        let c = parse(&format!("max_pause_prediction_s = 30.0\n{MINIMAL}")).unwrap();
+        assert_eq!(
+            load_drives(&c, path).unwrap()[0].max_pause_prediction_s,
+            30.0
+        );
+        let c = parse(&format!(
+            "max_pause_prediction_s = 30.0\n{MINIMAL}max_pause_prediction_s = 5\n"
+        ))
+        .unwrap();
+        assert_eq!(
+            load_drives(&c, path).unwrap()[0].max_pause_prediction_s,
+            5.0
+        );
+        for (text, shown) in [
+            (
+                format!("max_pause_prediction_s = 900.0\n{MINIMAL}"),
+                "max_pause_prediction_s (for drives[0]) = 900",
+            ),
+            (
+                format!("{MINIMAL}max_pause_prediction_s = 0.01\n"),
+                "drives[0].max_pause_prediction_s = 0.01",
+            ),
+            (
+                format!("{MINIMAL}max_pause_prediction_s = nan\n"),
+                "drives[0].max_pause_prediction_s = NaN",
+            ),
+            (
+                format!(
+                    "{MINIMAL}max_pause_prediction_s = 120\n[drives.estimator]\n\
+                     max_prediction_gap_s = 60\n"
+                ),
+                "drives[0].max_pause_prediction_s = 120",
+            ),
+        ] {
+            let e = parse(&text).unwrap_err().to_string();
+            assert!(
+                e.contains(shown) && e.contains("max_prediction_gap_s") && e.contains("staleness"),
+                "`{text}` gave `{e}`"
+            );
         }
     }
 

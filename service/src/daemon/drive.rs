@@ -6,8 +6,8 @@
 //! - Sequence numbers increase by one per sample. A jump forward counts the missing ones as
 //!   lost. A repeat or a step backwards is out of order: the sample is not given to the
 //!   estimator, and its estimate is the held value flagged `OUT_OF_ORDER`, never `VALID`.
-//!   Sequence 0 after a higher one is a restarted producer: the estimator is reset and
-//!   counting starts again (nothing counted as lost).
+//!   Sequence 0 after a higher one is a restarted producer: counting starts again
+//!   (nothing counted as lost); the estimator carries on (the pause rule below).
 //! - A sample whose `timestamp_ns` is older than the staleness timeout on arrival counts
 //!   as late (it is still estimated; its estimate carries its own timestamp).
 //! - Estimates flagged `BAD_INPUT` or `OUT_OF_ORDER` count as invalid samples.
@@ -18,25 +18,34 @@
 //!   one timeout later.
 //! - No sample within the staleness timeout: the drive becomes `Stale`, and an estimate
 //!   holding the last value, flagged `STALE_INPUT` and not `VALID`, is published at once
-//!   and then once per status period, so that waiting clients wake up and fail safe. The
-//!   first sample afterwards resets the estimator (its filter holds pre-stall history) and
-//!   the drive is `Running` again.
+//!   and then once per status period, so that waiting clients wake up and fail safe. With
+//!   the first sample afterwards the drive is `Running` again.
+//! - A pause (the drive went stale, or the producer restarted) does not reset the
+//!   estimator: what it knows of the magnet still holds, and its fusion filter predicts
+//!   across the gap through the thermal model, its uncertainty growing with the gap, as
+//!   the offline `pmtemp estimate` does across the same gap (timestamps that go backwards
+//!   re-anchor its time base). Only a gap longer than `max_pause_prediction_s`
+//!   ([`DriveSettings::max_pause_prediction_ns`]; between the sample timestamps, or
+//!   between the arrivals where the timestamps went backwards) resets it, and a reload
+//!   replaces it only when the drive's tables or estimator settings changed
+//!   ([`DrivePipeline::replace`]).
 //! - With decimation N, the estimates of samples whose sequence is a multiple of N are
 //!   published (so a restarted stream, which begins at 0, keeps the same phase); the
 //!   estimator still runs on every sample.
 //! - Every sample comes with the identity of the producer that published it (the iceoryx2
 //!   publisher id; [`ProducerId::UNKNOWN`] where the transport has none). A new identity
-//!   after the current one is a producer restart (or a replacement): the estimator is
-//!   reset and sequence tracking starts again with the new stream, whatever its first
-//!   sequence number. A sample of the identity that was replaced, after the new one has
-//!   started, means two producers publish at once on one drive: their samples interleave,
-//!   and an estimate would mix two drives' data. The drive goes to `Fault`: nothing is
-//!   estimated, every estimate holds the last value flagged `OUT_OF_ORDER` and never
-//!   `VALID`, and `last_error` names both producers. The fault ends when one producer
-//!   alone has published for a staleness timeout; the estimator is reset and estimates
-//!   come from that producer's samples only. (iceoryx2 already refuses a second sample
-//!   publisher, `qos::SAMPLE_MAX_PUBLISHERS`; this catches a samples service that was
-//!   created by someone else with more publishers allowed.)
+//!   after the current one is a producer restart (or a replacement): sequence tracking
+//!   starts again with the new stream, whatever its first sequence number, and the
+//!   estimator carries on as after a pause. A sample of the identity that was replaced,
+//!   after the new one has started, means two producers publish at once on one drive:
+//!   their samples interleave, and an estimate would mix two drives' data. The drive goes
+//!   to `Fault`: nothing is estimated, every estimate holds the last value flagged
+//!   `OUT_OF_ORDER` and never `VALID`, and `last_error` names both producers. The fault
+//!   ends when one producer alone has published for a staleness timeout; the estimator
+//!   is reset (samples of two drives reached it) and estimates come from that
+//!   producer's samples only. (iceoryx2 already refuses a second sample publisher,
+//!   `qos::SAMPLE_MAX_PUBLISHERS`; this catches a samples service that was created by
+//!   someone else with more publishers allowed.)
 
 use pmtemp_shared::{DriveState, DriveStatus, InverterSample, TemperatureEstimate, flags};
 
@@ -83,6 +92,9 @@ pub struct DriveSettings {
     pub staleness_timeout_ns: u64,
     /// Stale estimates are repeated at this period.
     pub status_period_ns: u64,
+    /// The longest gap between two samples the estimator predicts across; a longer one
+    /// resets it (`max_pause_prediction_s`).
+    pub max_pause_prediction_ns: u64,
 }
 
 /// Counters reported in `DriveStatus`.
@@ -210,6 +222,7 @@ impl<E: SampleEstimator> DrivePipeline<E> {
             );
             self.state = DriveState::Running;
             self.begin_stream();
+            self.estimator.reset();
             self.fault_text.clear();
             return false;
         }
@@ -234,8 +247,8 @@ impl<E: SampleEstimator> DrivePipeline<E> {
             }
             Some(current) => {
                 tracing::info!(
-                    "drive {}: new producer {} (sequence {}) replaces {}: new stream, \
-                     estimator reset",
+                    "drive {}: new producer {} (sequence {}) replaces {}: new stream, the \
+                     estimator carries on",
                     self.drive_id,
                     self.producer_name(id),
                     sample.sequence,
@@ -249,10 +262,9 @@ impl<E: SampleEstimator> DrivePipeline<E> {
         false
     }
 
-    /// A new producer stream: nothing of the previous one may enter its estimates, and
-    /// its sequence numbers are not compared with the previous one's.
+    /// A new producer stream: its sequence numbers are not compared with the previous
+    /// one's. The estimator carries on: the magnet is the same one.
     fn begin_stream(&mut self) {
-        self.estimator.reset();
         self.last_sequence = None;
         self.counters.streams += 1;
     }
@@ -298,10 +310,19 @@ impl<E: SampleEstimator> DrivePipeline<E> {
         &self.table_label
     }
 
-    /// Swaps in a new estimator and settings (configuration reload). Counters and
+    /// The estimator in use.
+    pub fn estimator(&self) -> &E {
+        &self.estimator
+    }
+
+    /// Takes the settings of a configuration reload, and `estimator` when there is one:
+    /// the caller passes it only when the drive's tables or estimator settings changed,
+    /// since the running estimator's state is still true otherwise. Counters and
     /// sequence tracking carry on, so a reload is not mistaken for lost samples.
-    pub fn replace(&mut self, estimator: E, settings: DriveSettings) {
-        self.estimator = estimator;
+    pub fn replace(&mut self, estimator: Option<E>, settings: DriveSettings) {
+        if let Some(e) = estimator {
+            self.estimator = e;
+        }
         self.settings = DriveSettings {
             decimation: settings.decimation.max(1),
             ..settings
@@ -323,10 +344,12 @@ impl<E: SampleEstimator> DrivePipeline<E> {
         now_ns: u64,
     ) -> Option<TemperatureEstimate> {
         self.counters.samples_in += 1;
+        let gap_ns = self.gap_before(sample, now_ns);
+        let silent_ns = self.last_arrival_ns.map_or(0, |t| now_ns.saturating_sub(t));
         self.last_arrival_ns = Some(now_ns);
         self.last_sample_timestamp_ns = Some(sample.timestamp_ns);
         if self.state == DriveState::Stale && self.producer.is_some_and(|p| p != producer) {
-            // Resuming with another producer: the restart rule below resets, not this.
+            // Resuming with another producer: the restart rule below logs it, not this.
             self.state = DriveState::Running;
         }
         if self.track_producer(producer, sample, now_ns) {
@@ -346,11 +369,12 @@ impl<E: SampleEstimator> DrivePipeline<E> {
             }
             DriveState::Stale => {
                 tracing::info!(
-                    "drive {}: samples resumed (sequence {}), estimator reset",
+                    "drive {}: samples resumed after {:.3} s (sequence {}); the estimator \
+                     predicts across the pause",
                     self.drive_id,
+                    silent_ns as f64 / 1e9,
                     sample.sequence
                 );
-                self.estimator.reset();
             }
             DriveState::Running | DriveState::Fault => {}
         }
@@ -364,10 +388,9 @@ impl<E: SampleEstimator> DrivePipeline<E> {
             Some(last) if sample.sequence == 0 && last > 0 => {
                 tracing::info!(
                     "drive {}: sequence restarted at 0 after {last}: new producer stream, \
-                     estimator reset",
+                     the estimator carries on",
                     self.drive_id
                 );
-                self.estimator.reset();
                 self.counters.streams += 1;
             }
             Some(last) if sample.sequence <= last => {
@@ -409,6 +432,16 @@ impl<E: SampleEstimator> DrivePipeline<E> {
         }
         self.last_sequence = Some(sample.sequence);
 
+        if gap_ns > self.settings.max_pause_prediction_ns {
+            tracing::warn!(
+                "drive {}: {:.1} s without samples, longer than the {:.1} s a prediction may \
+                 run (max_pause_prediction_s): estimator reset",
+                self.drive_id,
+                gap_ns as f64 / 1e9,
+                self.settings.max_pause_prediction_ns as f64 / 1e9
+            );
+            self.estimator.reset();
+        }
         let mut estimate = self.estimator.step(sample);
         estimate.drive_id = self.drive_id;
         estimate.sample_sequence = sample.sequence;
@@ -420,6 +453,18 @@ impl<E: SampleEstimator> DrivePipeline<E> {
         }
         self.last_estimate = Some(estimate);
         self.decimate(estimate, sample.sequence)
+    }
+
+    /// The gap before `sample` that the estimator predicts across: the step of the
+    /// sample timestamps; when they went backwards (a producer whose clock restarted;
+    /// the estimator re-anchors its time base) the time since the last arrival on the
+    /// daemon's clock, the only measure of that pause left. 0 for the first sample.
+    fn gap_before(&self, sample: &InverterSample, now_ns: u64) -> u64 {
+        match (self.last_sample_timestamp_ns, self.last_arrival_ns) {
+            (Some(t), _) if sample.timestamp_ns >= t => sample.timestamp_ns - t,
+            (_, Some(arrived)) => now_ns.saturating_sub(arrived),
+            _ => 0,
+        }
     }
 
     /// The last estimate, re-addressed to `sample`, or an empty invalid one.
@@ -602,6 +647,7 @@ mod tests {
                 decimation,
                 staleness_timeout_ns: 50 * MS,
                 status_period_ns: 100 * MS,
+                max_pause_prediction_ns: 10_000 * MS,
             },
             0,
         )
@@ -728,7 +774,7 @@ mod tests {
     }
 
     #[test]
-    fn stale_after_timeout_then_resumes_with_reset() {
+    fn stale_after_timeout_then_resumes_without_reset() {
         let mut p = pipeline(1);
         p.on_sample(&sample(0, 0, 80.0), A, 0);
         assert_eq!(p.stale_deadline_ns(), Some(50 * MS));
@@ -745,13 +791,13 @@ mod tests {
         let status = p.status(150 * MS);
         assert_eq!(status.drive_state(), DriveState::Stale);
         assert_eq!(status.last_sample_age_ns, 150 * MS);
-        // Samples come back: running again, estimator reset, no loss counted.
+        // Samples come back: running again, the estimator carries on, no loss counted.
         let e = p
             .on_sample(&sample(1, 200 * MS, 81.0), A, 200 * MS)
             .unwrap();
         assert!(e.is_valid());
         assert_eq!(p.state(), DriveState::Running);
-        assert_eq!(p.estimator.resets, 1);
+        assert_eq!(p.estimator.resets, 0);
         assert_eq!(p.counters().samples_lost, 0);
         assert_eq!(p.counters().stale_events, 1);
     }
@@ -766,7 +812,43 @@ mod tests {
         assert!(e.is_valid());
         assert_eq!(p.counters().out_of_order, 0);
         assert_eq!(p.counters().streams, 2);
+        assert_eq!(p.estimator.resets, 0);
+    }
+
+    #[test]
+    fn only_a_gap_longer_than_the_prediction_bound_resets() {
+        let mut p = pipeline(1);
+        p.on_sample(&sample(0, 0, 1.0), A, 0);
+        // 9 s of silence, then the same producer: predicted across.
+        let t = 9_000 * MS;
+        assert!(p.on_tick(t).is_some(), "stale");
+        p.on_sample(&sample(1, t, 1.0), A, t);
+        assert_eq!(p.estimator.resets, 0);
+        // A restarted producer 11 s later: longer than the 10 s bound.
+        let t2 = t + 11_000 * MS;
+        p.on_sample(&sample(0, t2, 1.0), B, t2);
         assert_eq!(p.estimator.resets, 1);
+        // A producer whose clock restarted (timestamps back at 0): the arrival gap counts.
+        let t3 = t2 + 12_000 * MS;
+        p.on_sample(&sample(0, 5 * MS, 1.0), C, t3);
+        assert_eq!(p.estimator.resets, 2);
+        let t4 = t3 + 50 * MS;
+        p.on_sample(&sample(1, 10 * MS, 1.0), C, t4);
+        assert_eq!(p.estimator.resets, 2);
+        // A producer clock that jumps 20 s ahead while samples keep arriving.
+        p.on_sample(&sample(2, 20_010 * MS, 1.0), C, t4 + MS);
+        assert_eq!(p.estimator.resets, 3);
+    }
+
+    #[test]
+    fn a_reload_without_a_new_estimator_keeps_the_running_one() {
+        let mut p = pipeline(1);
+        p.on_sample(&sample(0, 0, 1.0), A, 0);
+        let settings = *p.settings();
+        p.replace(None, settings);
+        assert_eq!(p.estimator().steps, 1, "the running estimator stays");
+        p.replace(Some(Fake::default()), settings);
+        assert_eq!(p.estimator().steps, 0);
     }
 
     #[test]
@@ -792,11 +874,12 @@ mod tests {
         let mut p = pipeline(1);
         p.on_sample(&sample(0, 0, 1.0), A, 0);
         p.replace(
-            Fake::default(),
+            Some(Fake::default()),
             DriveSettings {
                 decimation: 2,
                 staleness_timeout_ns: 50 * MS,
                 status_period_ns: 100 * MS,
+                max_pause_prediction_ns: 10_000 * MS,
             },
         );
         assert!(p.on_sample(&sample(1, 0, 1.0), A, 0).is_none());
@@ -819,7 +902,7 @@ mod tests {
         assert!(p.on_sample(&sample(4, 0, 2.0), B, 0).unwrap().is_valid());
         let c = p.counters();
         assert_eq!((c.out_of_order, c.samples_lost, c.streams), (0, 0, 2));
-        assert_eq!(p.estimator.resets, 1);
+        assert_eq!(p.estimator.resets, 0);
         assert_eq!(p.state(), DriveState::Running);
         // A third producer later (the second restarted): another restart, no fault.
         assert!(p.on_sample(&sample(0, 0, 3.0), C, 0).unwrap().is_valid());

@@ -623,15 +623,20 @@ fn settings(d: &LoadedDrive, config: &Config) -> DriveSettings {
         decimation: d.decimation,
         staleness_timeout_ns: (d.staleness_timeout_ms * 1e6) as u64,
         status_period_ns: (config.status_period_ms * 1e6) as u64,
+        max_pause_prediction_ns: (d.max_pause_prediction_s * 1e9) as u64,
     }
 }
 
-/// Moves freshly loaded drives into the pipelines: existing drives get the new estimator
-/// and settings (their counters continue), new drives get a pipeline, removed ones go.
+/// Moves freshly loaded drives into the pipelines: new drives get a pipeline, removed
+/// ones go, existing drives get the new settings (their counters continue) and the new
+/// estimator only when their tables, estimator settings or auxiliary channels changed
+/// (`previous` is the configuration they ran with): otherwise the running estimator's
+/// state is still true, and a fresh one would start from nothing.
 fn install_drives(
     pipelines: &mut BTreeMap<u32, Pipeline>,
     loaded: Vec<LoadedDrive>,
     config: &Config,
+    previous: Option<&Config>,
     now: u64,
 ) {
     let ids: Vec<u32> = loaded.iter().map(|d| d.config.id).collect();
@@ -640,14 +645,35 @@ fn install_drives(
         let s = settings(&d, config);
         let label = format!("{} (motor {})", d.table_label, d.motor_id);
         tracing::info!(
-            "drive {}: tables {label}, decimation {}, staleness timeout {} ms",
+            "drive {}: tables {label}, decimation {}, staleness timeout {} ms, predicts \
+             across pauses up to {} s",
             d.config.id,
             s.decimation,
-            d.staleness_timeout_ms
+            d.staleness_timeout_ms,
+            d.max_pause_prediction_s
         );
         match pipelines.get_mut(&d.config.id) {
             Some(p) => {
-                p.replace(d.estimator, s);
+                let same_aux = previous
+                    .and_then(|c| c.drives.iter().find(|old| old.id == d.config.id))
+                    .is_some_and(|old| old.aux_channels == d.config.aux_channels);
+                let running = p.estimator();
+                let same = same_aux
+                    && running.model() == d.estimator.model()
+                    && running.config() == d.estimator.config();
+                if same {
+                    tracing::info!(
+                        "drive {}: same tables and estimator settings; the estimator carries on",
+                        d.config.id
+                    );
+                } else {
+                    tracing::info!(
+                        "drive {}: tables, estimator settings or aux_channels changed; the \
+                         estimator starts anew",
+                        d.config.id
+                    );
+                }
+                p.replace((!same).then_some(d.estimator), s);
                 p.set_table_label(label);
                 p.set_last_error("");
             }
@@ -751,7 +777,13 @@ pub fn run_with_transport(
         signals,
         transport,
     };
-    install_drives(&mut daemon.pipelines, loaded, &daemon.config, now_ns());
+    install_drives(
+        &mut daemon.pipelines,
+        loaded,
+        &daemon.config,
+        None,
+        now_ns(),
+    );
     ipc::minimise_timer_slack();
 
     let mut rt_applied = false;
@@ -925,7 +957,13 @@ impl Daemon<'_> {
             tracing::warn!("{e}");
         }
         let rebuild = port_layout(&new_config) != port_layout(&self.config);
-        install_drives(&mut self.pipelines, loaded, &new_config, now_ns());
+        install_drives(
+            &mut self.pipelines,
+            loaded,
+            &new_config,
+            Some(&self.config),
+            now_ns(),
+        );
         self.config = new_config;
         tracing::info!(
             "reload done{}",
