@@ -53,6 +53,9 @@ struct Outcome {
     sigma_after_c: f64,
     err_after_c: f64,
     flags_after: String,
+    /// Sigma 0.1 s (sample time) after the first estimate after the pause: the filter
+    /// has predicted across the gap by then (it runs once per fusion block).
+    sigma_later_c: f64,
     /// Sample time after the pause without a finite estimate and uncertainty, s.
     no_number_s: f64,
     /// Largest |error| / sigma over the first second of samples after the pause.
@@ -115,6 +118,10 @@ fn outcome(seen: &Seen, what: &str, before_ns: u64) -> Outcome {
         err_after_c: first.t_magnet_filtered_c - truth(first).unwrap(),
         flags_after: flag_names(first.flags),
         no_number_s: numbered,
+        sigma_later_c: after
+            .iter()
+            .find(|e| e.sample_timestamp_ns >= first.sample_timestamp_ns + 100_000_000)
+            .map_or(f64::NAN, |e| e.uncertainty_c),
         max_z: zs.iter().copied().fold(0.0, f64::max),
         outside_2sigma: zs.iter().filter(|z| !(**z <= 2.0)).count() as f64 / zs.len().max(1) as f64,
         stale_seen,
@@ -191,17 +198,27 @@ fn pauses_and_a_restart_of_the_producer_do_not_reset_the_estimate() {
     // first after it; how long after it there was no number; over the first second
     // after it, the largest |error|/σ and the share outside ±2σ.
     println!(
-        "{:<12} {:>9} {:>9} {:>9} {:>9} {:>8} {:>6} {:>7}  {:<5} flags after",
-        "event", "σ before", "err bef.", "σ after", "err aft.", "no nr s", "max z", ">2σ", "stale"
+        "{:<12} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>6} {:>7}  {:<5} flags after",
+        "event",
+        "σ before",
+        "err bef.",
+        "σ after",
+        "err aft.",
+        "σ +0.1 s",
+        "no nr s",
+        "max z",
+        ">2σ",
+        "stale"
     );
     for o in &outcomes {
         println!(
-            "{:<12} {:>9.3} {:>+9.3} {:>9.3} {:>+9.3} {:>8.3} {:>6.2} {:>6.1}%  {:<5} {}",
+            "{:<12} {:>9.3} {:>+9.3} {:>9.3} {:>+9.3} {:>9.3} {:>8.3} {:>6.2} {:>6.1}%  {:<5} {}",
             o.what,
             o.sigma_before_c,
             o.err_before_c,
             o.sigma_after_c,
             o.err_after_c,
+            o.sigma_later_c,
             o.no_number_s,
             o.max_z,
             100.0 * o.outside_2sigma,
