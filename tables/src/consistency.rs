@@ -9,21 +9,26 @@
 //! voltage-model measurements and tells three cases apart:
 //!
 //! * **An outlier**: one block beyond [`DISAGREEMENT_SIGMAS`] (a block that straddles
-//!   a current zero crossing can read 10 K off). It stays down-weighted by the filter;
-//!   the estimate is not `VALID` until a measurement agrees again, because the monitor
-//!   cannot yet tell an outlier from the start of a jump.
-//! * **A lasting disagreement**: [`RESEED_AFTER_BLOCKS`] blocks in a row beyond the
-//!   limit on the same side, or a mean ν² over the recent blocks above [`MEAN_NIS_LIMIT`]
-//!   (tables that do not fit: every block 2σ off, none an outlier). The filter is
-//!   re-seeded from the latest measurement.
+//!   a current zero crossing can read 10 K off). It stays down-weighted by the filter,
+//!   and the estimate, which it did not move, stays `VALID`.
+//! * **A disagreement**: two blocks in a row beyond the limit on the same side, or a
+//!   block after such an outlier whose running mean is beyond it. The estimate is
+//!   flagged and not `VALID` until a measurement agrees again.
 //! * **A break**: after a pause in the samples longer than a fusion block the state is
 //!   a prediction across a time in which anything may have happened to the signals
 //!   (logs joined, a producer restarted on another drive), so it is not `VALID` again
 //!   until a measurement agrees with it. At standstill after a break the estimate goes
 //!   on as a prediction with its growing error bar, without `VALID`.
+//! * **A jump across a break**: [`RESEED_AFTER_BLOCKS`] blocks in a row beyond the
+//!   limit on the same side before any has agreed since the break. The filter is
+//!   re-seeded from the latest measurement.
+//! * **A lasting disagreement without a break** is flagged, and the filter keeps its
+//!   state: at one operating point a table's local error beyond its sigma is more likely
+//!   than a jump of the magnet, and re-seeding there moved the estimate onto that error
+//!   (drive cycles of the default and the second motor: 5 and 8.6 °C off, `VALID`).
 //!
-//! While the latest measurement, or the block being collected, disagrees, the estimate
-//! carries `INCONSISTENT` and never `VALID`.
+//! While the measurements disagree, and after a break while the block being collected
+//! disagrees, the estimate carries `INCONSISTENT` and never `VALID`.
 
 /// |ν| beyond which a measurement disagrees with the state (the filter's Huber limit).
 pub const DISAGREEMENT_SIGMAS: f64 = 3.0;
@@ -32,15 +37,6 @@ pub const DISAGREEMENT_SIGMAS: f64 = 3.0;
 /// (three 20 ms blocks: a jump is re-seeded within 0.1 s of the first block after it,
 /// and a single outlier block never is).
 pub const RESEED_AFTER_BLOCKS: u32 = 3;
-
-/// Blocks over which the mean ν² is taken (half a second of 20 ms blocks).
-const MEAN_NIS_BLOCKS: f64 = 25.0;
-
-/// Mean ν² above which the measurements disagree with the error bar. ν² of a right
-/// filter has mean 1; successive blocks at one operating point share their systematic
-/// error, so 25 of them are only a few independent draws, and 4 is rarely reached by
-/// chance while a filter that is 2σ off at every block reaches it within the window.
-pub const MEAN_NIS_LIMIT: f64 = 4.0;
 
 /// Samples a block needs before its running mean is judged (fewer carry too much of
 /// the dead-time ripple).
@@ -61,11 +57,7 @@ pub struct ConsistencyMonitor {
     /// Disagreeing measurements in a row on the side `run_sign`.
     run: u32,
     run_sign: f64,
-    /// Mean ν² of the recent measurements (NaN: none yet).
-    mean_nis: f64,
-    /// Measurements in `mean_nis`, up to [`MEAN_NIS_BLOCKS`].
-    nis_count: u32,
-    /// The latest completed measurement disagreed.
+    /// The latest completed measurement disagreed (an outlier, or more).
     disagreeing: bool,
     /// The block being collected disagrees so far.
     provisional: bool,
@@ -85,8 +77,6 @@ impl ConsistencyMonitor {
         Self {
             run: 0,
             run_sign: 0.0,
-            mean_nis: f64::NAN,
-            nis_count: 0,
             disagreeing: false,
             provisional: false,
             unconfirmed: false,
@@ -121,16 +111,6 @@ impl ConsistencyMonitor {
         if !normalised.is_finite() {
             return Verdict::Keep;
         }
-        let nis = normalised * normalised;
-        // A growing-window mean until the window is full, so the first blocks alone
-        // cannot cross the limit.
-        self.nis_count = (self.nis_count + 1).min(MEAN_NIS_BLOCKS as u32);
-        self.mean_nis = if self.mean_nis.is_finite() {
-            self.mean_nis + (nis - self.mean_nis) / self.nis_count as f64
-        } else {
-            nis
-        };
-        let window_full = self.nis_count >= MEAN_NIS_BLOCKS as u32 / 2;
         self.disagreeing = normalised.abs() > DISAGREEMENT_SIGMAS;
         if self.disagreeing {
             let sign = normalised.signum();
@@ -145,7 +125,7 @@ impl ConsistencyMonitor {
             self.run_sign = 0.0;
             self.unconfirmed = false;
         }
-        if self.run >= RESEED_AFTER_BLOCKS || (window_full && self.mean_nis > MEAN_NIS_LIMIT) {
+        if self.unconfirmed && self.run >= RESEED_AFTER_BLOCKS {
             Verdict::Reseed
         } else {
             Verdict::Keep
@@ -158,9 +138,7 @@ impl ConsistencyMonitor {
     pub fn reseeded(&mut self) {
         self.run = 0;
         self.run_sign = 0.0;
-        self.mean_nis = f64::NAN;
-        self.nis_count = 0;
-        self.disagreeing = true;
+        self.disagreeing = false;
         self.unconfirmed = true;
     }
 
@@ -170,10 +148,11 @@ impl ConsistencyMonitor {
         !self.disagreeing
     }
 
-    /// The latest measurement, or the block being collected, disagrees with the state.
+    /// The measurements disagree with the state: two blocks in a row, or the block
+    /// being collected after an outlier or a break.
     #[inline]
     pub fn inconsistent(&self) -> bool {
-        self.disagreeing || self.provisional
+        self.run >= 2 || (self.provisional && (self.unconfirmed || self.run >= 1))
     }
 
     /// The estimate may be `VALID` as far as consistency goes.
@@ -188,21 +167,28 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_single_outlier_withholds_valid_for_one_block_and_is_not_reseeded() {
+    fn a_single_outlier_keeps_valid_and_two_in_a_row_do_not() {
         let mut m = ConsistencyMonitor::new();
         for _ in 0..10 {
             assert_eq!(m.on_measurement(0.7), Verdict::Keep);
         }
         assert_eq!(m.on_measurement(6.0), Verdict::Keep);
+        assert!(m.allows_valid());
+        m.block_started();
+        m.judge_running_mean(10.0, 1.0);
         assert!(m.inconsistent() && !m.allows_valid());
+        assert_eq!(m.on_measurement(5.0), Verdict::Keep);
+        assert!(m.inconsistent() && !m.allows_valid());
+        m.block_started();
         assert_eq!(m.on_measurement(-0.4), Verdict::Keep);
         assert!(m.allows_valid());
     }
 
     #[test]
-    fn a_jump_is_reseeded_after_three_blocks_on_one_side() {
+    fn a_jump_across_a_break_is_reseeded_after_three_blocks_on_one_side() {
         let mut m = ConsistencyMonitor::new();
         m.on_measurement(0.2);
+        m.after_break();
         assert_eq!(m.on_measurement(20.0), Verdict::Keep);
         assert_eq!(m.on_measurement(18.0), Verdict::Keep);
         assert_eq!(m.on_measurement(19.0), Verdict::Reseed);
@@ -225,13 +211,17 @@ mod tests {
     }
 
     #[test]
-    fn a_lasting_two_sigma_offset_is_a_disagreement() {
+    fn a_lasting_disagreement_without_a_break_is_flagged_not_reseeded() {
         let mut m = ConsistencyMonitor::new();
         for _ in 0..20 {
             m.on_measurement(0.5);
         }
-        let verdicts: Vec<Verdict> = (0..40).map(|_| m.on_measurement(2.5)).collect();
-        assert!(verdicts.contains(&Verdict::Reseed));
+        for k in 0..40 {
+            assert_eq!(m.on_measurement(4.0), Verdict::Keep);
+            assert_eq!(m.inconsistent(), k >= 1, "block {k}");
+        }
+        assert_eq!(m.on_measurement(1.0), Verdict::Keep);
+        assert!(m.allows_valid());
     }
 
     #[test]
@@ -249,11 +239,12 @@ mod tests {
         let mut m = ConsistencyMonitor::new();
         m.judge_running_mean(1.0, 1.0);
         assert!(m.allows_valid());
+        m.after_break();
         m.judge_running_mean(40.0, 2.0);
         assert!(m.inconsistent());
         m.judge_running_mean(f64::NAN, 1.0);
         assert!(m.inconsistent());
         m.block_started();
-        assert!(m.allows_valid());
+        assert!(!m.inconsistent() && !m.allows_valid());
     }
 }
