@@ -48,7 +48,7 @@
 //! | `grid-30`, `grid-70` | ΔVq tables: (id, iq) grids at 1200..3600 min⁻¹, magnet near 30 / 70 °C | 5 kHz | 61.5 s | 308 k |
 //! | `validate-constant` | Fig. 3: constant current while the magnet heats 30 → 90 °C; 1800 and 3000 min⁻¹ | 10 kHz | 79.5 s | 795 k |
 //! | `validate-varying` | Fig. 4: varying current while the magnet heats 30 → 90 °C; 1800 and 3000 min⁻¹ | 10 kHz | 79.5 s | 795 k |
-//! | `demo-heatup` | the live demo: heavy load at 2400..3600 min⁻¹, magnet 40 °C → past 110 °C after ~33 s, 138 °C at the end | 20 kHz | 44.2 s | 884 k |
+//! | `demo-heatup` | the live demo: heavy load at 2400..3600 min⁻¹, magnet 85 °C → past 110 °C after ~40 s (0.3–1.3 K/s), 114 °C at the end | 20 kHz | 44.2 s | 884 k |
 //! | `validate-vdc` | `validate-varying` with Vdc wandering 290..410 V | 10 kHz | 79.5 s | 795 k |
 //! | `validate-winding` | winding temperature scripted 30..160 °C, independent of the magnet | 10 kHz | 79.5 s | 795 k |
 //! | `validate-fsw` | switching frequency stepping 7..12 kHz | 10 kHz | 79.5 s | 795 k |

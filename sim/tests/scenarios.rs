@@ -239,9 +239,9 @@ fn validation_and_demo_temperatures_go_where_their_docs_say() {
     );
     let (start, _, past) = peak("demo-heatup");
     eprintln!("demo-heatup passes 110 degC at {past:?} s");
-    assert!((start - 40.0).abs() < 1.0);
+    assert!((start - 85.0).abs() < 1.0);
     assert!(
-        past.is_some_and(|t| (25.0..40.0).contains(&t)),
+        past.is_some_and(|t| (25.0..44.0).contains(&t)),
         "demo passes 110 degC in time, not at once: {past:?}"
     );
 }

@@ -26,8 +26,8 @@ use pmtemp_shared::{DriveState, DriveStatus, InverterSample, ServiceNames, Tempe
 ///
 /// Offline, the built-in calibrated tables stay within 3 °C on steady samples;
 /// live, every valid estimate counts, including the first ones after a current step,
-/// and the magnet heats about 2 K/s in `demo-heatup`, so the filter lags. The demo
-/// measured 4.9 °C max on a loaded machine; the margin covers scheduling noise.
+/// and the magnet heats up to 1.3 K/s in `demo-heatup`, so the filter lags. The demo
+/// measured 2.8–4.9 °C max on loaded machines; the margin covers scheduling noise.
 pub const ACCURACY_TOLERANCE_C: f64 = 8.0;
 
 /// The `pmtemp` binary, built on first use.
