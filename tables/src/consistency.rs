@@ -8,12 +8,10 @@
 //! [`ConsistencyMonitor`] watches the normalised innovations ν = (z − T̂m)/√S of the
 //! voltage-model measurements and tells three cases apart:
 //!
-//! * **An outlier**: one block beyond [`DISAGREEMENT_SIGMAS`] (a block that straddles
-//!   a current zero crossing can read 10 K off). It stays down-weighted by the filter,
-//!   and the estimate, which it did not move, stays `VALID`.
-//! * **A disagreement**: two blocks in a row beyond the limit on the same side, or a
-//!   block after such an outlier whose running mean is beyond it. The estimate is
-//!   flagged and not `VALID` until a measurement agrees again.
+//! * **An outlier**: a block beyond [`DISAGREEMENT_SIGMAS`] while the state is
+//!   confirmed (a block that straddles a current zero crossing can read 10 K off). It
+//!   stays down-weighted by the filter, and the estimate, which it did not move, stays
+//!   `VALID`.
 //! * **A break**: after a pause in the samples longer than a fusion block the state is
 //!   a prediction across a time in which anything may have happened to the signals
 //!   (logs joined, a producer restarted on another drive), so it is not `VALID` again
@@ -22,13 +20,15 @@
 //! * **A jump across a break**: [`RESEED_AFTER_BLOCKS`] blocks in a row beyond the
 //!   limit on the same side before any has agreed since the break. The filter is
 //!   re-seeded from the latest measurement.
-//! * **A lasting disagreement without a break** is flagged, and the filter keeps its
-//!   state: at one operating point a table's local error beyond its sigma is more likely
-//!   than a jump of the magnet, and re-seeding there moved the estimate onto that error
-//!   (drive cycles of the default and the second motor: 5 and 8.6 °C off, `VALID`).
+//! * **A disagreement without a break** is left to the filter: at one operating point a
+//!   table's local error beyond its sigma is more likely than a jump of the magnet.
+//!   Re-seeding there moved the estimate onto that error (drive cycles of the default
+//!   and the second motor: 5 and 8.6 °C off, `VALID`), and withholding `VALID` there
+//!   refused most of the estimates of a model that lacks an effect (a DC link or a
+//!   switching frequency away from the bench's) while their errors were still small.
 //!
-//! While the measurements disagree, and after a break while the block being collected
-//! disagrees, the estimate carries `INCONSISTENT` and never `VALID`.
+//! After a break, while the measurements (or the block being collected) disagree, the
+//! estimate carries `INCONSISTENT` and never `VALID`.
 
 /// |ν| beyond which a measurement disagrees with the state (the filter's Huber limit).
 pub const DISAGREEMENT_SIGMAS: f64 = 3.0;
@@ -148,11 +148,11 @@ impl ConsistencyMonitor {
         !self.disagreeing
     }
 
-    /// The measurements disagree with the state: two blocks in a row, or the block
-    /// being collected after an outlier or a break.
+    /// After a break, the measurements disagree with the state: the latest one, or
+    /// the block being collected.
     #[inline]
     pub fn inconsistent(&self) -> bool {
-        self.run >= 2 || (self.provisional && (self.unconfirmed || self.run >= 1))
+        self.unconfirmed && (self.run >= 1 || self.provisional)
     }
 
     /// The estimate may be `VALID` as far as consistency goes.
@@ -167,21 +167,17 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_single_outlier_keeps_valid_and_two_in_a_row_do_not() {
+    fn without_a_break_outliers_are_left_to_the_filter() {
         let mut m = ConsistencyMonitor::new();
         for _ in 0..10 {
             assert_eq!(m.on_measurement(0.7), Verdict::Keep);
         }
-        assert_eq!(m.on_measurement(6.0), Verdict::Keep);
-        assert!(m.allows_valid());
-        m.block_started();
-        m.judge_running_mean(10.0, 1.0);
-        assert!(m.inconsistent() && !m.allows_valid());
-        assert_eq!(m.on_measurement(5.0), Verdict::Keep);
-        assert!(m.inconsistent() && !m.allows_valid());
-        m.block_started();
-        assert_eq!(m.on_measurement(-0.4), Verdict::Keep);
-        assert!(m.allows_valid());
+        for _ in 0..10 {
+            m.block_started();
+            m.judge_running_mean(10.0, 1.0);
+            assert_eq!(m.on_measurement(6.0), Verdict::Keep);
+            assert!(m.allows_valid() && !m.inconsistent());
+        }
     }
 
     #[test]
@@ -208,20 +204,6 @@ mod tests {
             let nu = if k % 2 == 0 { 3.5 } else { -3.5 };
             assert_eq!(m.on_measurement(nu), Verdict::Keep);
         }
-    }
-
-    #[test]
-    fn a_lasting_disagreement_without_a_break_is_flagged_not_reseeded() {
-        let mut m = ConsistencyMonitor::new();
-        for _ in 0..20 {
-            m.on_measurement(0.5);
-        }
-        for k in 0..40 {
-            assert_eq!(m.on_measurement(4.0), Verdict::Keep);
-            assert_eq!(m.inconsistent(), k >= 1, "block {k}");
-        }
-        assert_eq!(m.on_measurement(1.0), Verdict::Keep);
-        assert!(m.allows_valid());
     }
 
     #[test]
