@@ -150,7 +150,7 @@ fn problems(line: &str, paths: &[String]) -> Vec<String> {
     }
     for path in paths {
         // Absolute: not the tail of a URL or of a relative path (`example.com/home/`,
-        // `a/work/b`, `~/work/`).
+        // `a/home/b`, `~/home/`).
         let absolute = line.match_indices(path.as_str()).any(|(at, _)| {
             line[..at]
                 .chars()
